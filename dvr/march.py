@@ -131,9 +131,20 @@ def step_geometry(m, ray: Ray, i, st: MarchSettings):
     return b1, b1 - b0, dr.fma(ray.d, t, ray.o)
 
 
+def alive(m, ray: Ray, i, T, st: MarchSettings):
+    """Whether step ``i`` is taken: ``b_i < t_far`` (theory §5.3; for i = 0 this is the hit
+    test ``t_start < t_far``) and, with early termination, ``T ≥ ε``."""
+    b_i = dr.select(i == 0, ray.t_start,
+                    dr.minimum(dr.fma(m.Float(i) - ray.xi, st.step, ray.t_start), ray.t_far))
+    ok = b_i < ray.t_far
+    if st.early_termination > 0:
+        ok &= T >= st.early_termination
+    return ok
+
+
 def march(m, mode: str, grid, table, ray: Ray, st: MarchSettings, *,
           final=None, grad_out=None, grad_grid=None, grad_table=None,
-          tangent_grid=None, tangent_table=None):
+          tangent_grid=None, tangent_table=None, max_iterations=None):
     """Run one front-to-back pass over every ray.
 
     mode "primal": returns ``(C: Array3f, T_end: Float)``.
@@ -146,18 +157,19 @@ def march(m, mode: str, grid, table, ray: Ray, st: MarchSettings, *,
     mode "forward": with tangents of grid/table (either may be None), returns
         ``(dC: Array3f, dlogT_end: Float)``, the directional derivative of C and of
         log T_end.
+    ``max_iterations`` (primal only) lets Dr.Jit's own AD differentiate the loop, as the
+    independent oracle of the replay (see ``render.render_rays_autodiff``).
     The loop is a symbolic ``dr.while_loop``; the TF table and grid are captured from
     this scope, not loop state (see NOTES: loop-state tables break AD bookkeeping).
     """
-    hit = ray.t_far > ray.t_start
     i = m.UInt32(0)
     T = m.Float(1.0)
     C = m.Array3f(0.0)
-    ert = float(st.early_termination)
 
     if mode == "primal":
-        def body(i, C, T, active):
-            b1, delta, p = step_geometry(m, ray, i, st)
+        def body(i, C, T):
+            active = alive(m, ray, i, T, st)
+            _, delta, p = step_geometry(m, ray, i, st)
             idx, wts = trilinear_setup(m, p, st)
             s = gather_trilinear(m, grid, idx, wts, active)
             _, _, val, _ = tf_lookup(m, table, s, st, active)
@@ -165,12 +177,11 @@ def march(m, mode: str, grid, table, ray: Ray, st: MarchSettings, *,
             phi, _ = phi_series(m, kappa * delta)
             C = dr.select(active, dr.fma(m.Array3f(val.x, val.y, val.z), T * delta * phi, C), C)
             T = dr.select(active, T * dr.exp(-kappa * delta), T)
-            i = i + 1
-            return i, C, T, active & (b1 < ray.t_far) & (T >= ert)
+            return i + 1, C, T
 
-        i, C, T, _ = dr.while_loop(
-            state=(i, C, T, m.Bool(hit)), cond=lambda i, C, T, a: a, body=body,
-            label="dvr_primal")
+        i, C, T = dr.while_loop(
+            state=(i, C, T), cond=lambda i, C, T: alive(m, ray, i, T, st), body=body,
+            label="dvr_primal", max_iterations=max_iterations)
         return C, T
 
     if mode == "backward":
@@ -179,8 +190,9 @@ def march(m, mode: str, grid, table, ray: Ray, st: MarchSettings, *,
         dTT = dT * T_end  # ∂L/∂T_end · T_end, the same for every step
         Cacc = m.Array3f(0.0)
 
-        def body(i, Cacc, T, active):
-            b1, delta, p = step_geometry(m, ray, i, st)
+        def body(i, Cacc, T):
+            active = alive(m, ray, i, T, st)
+            _, delta, p = step_geometry(m, ray, i, st)
             idx, wts = trilinear_setup(m, p, st)
             s = gather_trilinear(m, grid, idx, wts, active)
             k, f, val, slope = tf_lookup(m, table, s, st, active)
@@ -203,10 +215,9 @@ def march(m, mode: str, grid, table, ray: Ray, st: MarchSettings, *,
                 for ci, wi in zip(idx, wts):
                     dr.scatter_add(grad_grid, g_s * wi, ci, active)
             T = dr.select(active, T * dr.exp(-x), T)
-            i = i + 1
-            return i, Cacc, T, active & (b1 < ray.t_far) & (T >= ert)
+            return i + 1, Cacc, T
 
-        dr.while_loop(state=(i, Cacc, T, m.Bool(hit)), cond=lambda i, c, T, a: a,
+        dr.while_loop(state=(i, Cacc, T), cond=lambda i, c, T: alive(m, ray, i, T, st),
                       body=body, label="dvr_adjoint")
         return None
 
@@ -214,8 +225,9 @@ def march(m, mode: str, grid, table, ray: Ray, st: MarchSettings, *,
         dCt = m.Array3f(0.0)
         dlogT = m.Float(0.0)
 
-        def body(i, C, T, dCt, dlogT, active):
-            b1, delta, p = step_geometry(m, ray, i, st)
+        def body(i, C, T, dCt, dlogT):
+            active = alive(m, ray, i, T, st)
+            _, delta, p = step_geometry(m, ray, i, st)
             idx, wts = trilinear_setup(m, p, st)
             s = gather_trilinear(m, grid, idx, wts, active)
             k, f, val, slope = tf_lookup(m, table, s, st, active)
@@ -239,11 +251,11 @@ def march(m, mode: str, grid, table, ray: Ray, st: MarchSettings, *,
             C = dr.select(active, dr.fma(q, T * w, C), C)
             dlogT = dr.select(active, dlogT - delta * dkappa, dlogT)
             T = dr.select(active, T * dr.exp(-x), T)
-            i = i + 1
-            return i, C, T, dCt, dlogT, active & (b1 < ray.t_far) & (T >= ert)
+            return i + 1, C, T, dCt, dlogT
 
-        out = dr.while_loop(state=(i, C, T, dCt, dlogT, m.Bool(hit)),
-                            cond=lambda *a: a[-1], body=body, label="dvr_forward")
+        out = dr.while_loop(state=(i, C, T, dCt, dlogT),
+                            cond=lambda i, C, T, *_: alive(m, ray, i, T, st), body=body,
+                            label="dvr_forward")
         return out[3], out[4]
 
     if mode == "jacobian":
@@ -256,8 +268,9 @@ def march(m, mode: str, grid, table, ray: Ray, st: MarchSettings, *,
         tail = C_final + bg * T_end  # C_after + T_end·bg, before subtracting C through i
         Cacc = m.Array3f(0.0)
 
-        def body(i, Cacc, T, active):
-            b1, delta, p = step_geometry(m, ray, i, st)
+        def body(i, Cacc, T):
+            active = alive(m, ray, i, T, st)
+            _, delta, p = step_geometry(m, ray, i, st)
             idx, wts = trilinear_setup(m, p, st)
             s = gather_trilinear(m, grid, idx, wts, active)
             k, f, val, _ = tf_lookup(m, table, s, st, active)
@@ -273,10 +286,9 @@ def march(m, mode: str, grid, table, ray: Ray, st: MarchSettings, *,
                 dr.scatter_add(jac, gj * (1.0 - f), base0 + j, active)
                 dr.scatter_add(jac, gj * f, base0 + 5 + j, active)
             T = dr.select(active, T * dr.exp(-x), T)
-            i = i + 1
-            return i, Cacc, T, active & (b1 < ray.t_far) & (T >= ert)
+            return i + 1, Cacc, T
 
-        dr.while_loop(state=(i, Cacc, T, m.Bool(hit)), cond=lambda i, c, T, a: a,
+        dr.while_loop(state=(i, Cacc, T), cond=lambda i, c, T: alive(m, ray, i, T, st),
                       body=body, label="dvr_jacobian")
         return None
 

@@ -203,6 +203,24 @@ def render_rays(grid, emission, absorption, rays: Rays, st: MarchSettings):
     return dr.custom(RenderOp, grid, table, rays.drjit(m), st, dr.grad_enabled(grid))
 
 
+def render_rays_autodiff(grid, emission, absorption, rays: Rays, st: MarchSettings,
+                         max_iterations: int):
+    """The same image as :func:`render_rays`, differentiated by Dr.Jit's own AD through
+    the symbolic loop (``max_iterations`` must bound every ray's step count, else the
+    gradients are silently wrong). It stores the loop's trajectory: a test oracle for the
+    replayed adjoint, not for production."""
+    m = types(st.double)
+    table = pack_table(m, emission, absorption)
+    C, T = march(m, "primal", grid, table, rays.drjit(m), st, max_iterations=max_iterations)
+    bg = st.background
+    return m.Array4f(C.x + T * bg[0], C.y + T * bg[1], C.z + T * bg[2], 1.0 - T)
+
+
+def max_steps(rays: Rays, st: MarchSettings) -> int:
+    """An upper bound on the step count of any ray (for ``max_iterations``)."""
+    return int(np.ceil(rays.segment_lengths.max() / st.step)) + 2 if rays.count else 1
+
+
 def _as_cameras(cameras):
     if isinstance(cameras, Camera):
         return [cameras], True
