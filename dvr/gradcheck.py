@@ -1,0 +1,235 @@
+"""Agreement between the Dr.Jit renderer and the JAX reference, as a table.
+
+Checks (each a row: quantity, oracle, mean/max relative error, cosine, pass/fail):
+
+1. images: Dr.Jit vs JAX float32, max |a − b| ≤ ``image_tol`` × max radiance;
+2. reverse gradients of ``L = Σ W ⊙ image`` (W fixed random weights) w.r.t. q, κ and the
+   voxels: Dr.Jit replay adjoint vs ``jax.grad`` (float32), relative error
+   ``|a − b| / max(|b|, ε)`` with ε = 1e-3·max|b| (mean and max), and the cosine of the
+   whole vectors (≥ ``cosine_min``);
+3. forward mode: Dr.Jit ``dr.forward`` vs ``jax.jvp`` along random directions;
+4. the reference itself: ``jax.grad`` in float64 vs float64 central differences on a few
+   knots and voxels, with ``h = eps^(1/3)·max(1, |x|)``: the optimal step of a central
+   difference (truncation ~h², rounding ~eps·|L|/h). ``h = √eps`` leaves a rounding error
+   of ~1e-8·|L|/|g|, which exceeds 1e-5 for small entries. Where samples sit exactly on
+   TF knots (a kink of κ(s)), ``fd_scheme="forward"`` uses one-sided differences
+   (s + h stays in the segment that the segment rule picks, theory §3 and §6).
+
+``gradcheck(volume, tf, cameras, ...)`` returns the rows; ``dvr gradcheck SCENE`` prints
+them and exits with status 1 when a row fails.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import reference
+from .render import Rays, make_settings, render_rays, types
+
+
+@dataclass
+class Row:
+    quantity: str
+    oracle: str
+    mean_rel: float
+    max_rel: float
+    cosine: float
+    threshold: str
+    passed: bool
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class Tolerances:
+    """Pass thresholds (float32 unless stated)."""
+
+    image: float = 5e-6        # max |Dr.Jit − JAX| / max radiance (the issue asks 1e-5)
+    grad_mean: float = 1e-4    # mean relative error of gradients
+    grad_max: float = 1e-2     # max relative error (entries ≥ 1e-3·max only)
+    cosine: float = 0.99999    # cosine similarity of gradient vectors
+    jvp: float = 1e-4          # relative error of directional derivatives
+    fd64: float = 1e-6         # float64 jax.grad vs finite differences, max relative
+
+
+def _rel(a, b, floor=1e-3):
+    a, b = np.asarray(a, np.float64).ravel(), np.asarray(b, np.float64).ravel()
+    scale = np.abs(b).max() if b.size else 0.0
+    if scale == 0:
+        return 0.0, float(np.abs(a).max(initial=0.0)), 1.0 if not np.any(a) else 0.0
+    err = np.abs(a - b) / np.maximum(np.abs(b), floor * scale)
+    cos = float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-300))
+    return float(err.mean()), float(err.max()), cos
+
+
+class _Problem:
+    """One scene evaluated by both renderers, with the same rays and loss weights."""
+
+    def __init__(self, volume, tf, cameras, step, background, jitter_seed, early_termination, seed):
+        self.volume, self.tf, self.cameras = volume, tf, list(cameras)
+        self.rays = Rays.from_cameras(self.cameras, volume, jitter_seed)
+        self.st = make_settings(volume, tf.knots, step, background, early_termination)
+        self.W = np.random.default_rng(seed).random((self.rays.count, 4)).astype(np.float32)
+        self.kw = dict(spacing=volume.spacing, origin=volume.origin,
+                       step_length=self.st.step, background=self.st.background,
+                       jitter=self.rays.xi if jitter_seed is not None else None,
+                       early_termination=early_termination)
+        self.s = volume.normalized()
+        self.q = tf.emission.astype(np.float32)
+        self.k = tf.absorption.astype(np.float32)
+
+    # Dr.Jit ---------------------------------------------------------------------------
+    def drjit(self, tangents=None):
+        m = types()
+        g, q, k = m.Float(self.s.ravel()), m.Float(self.q.ravel()), m.Float(self.k)
+        dr.enable_grad(g, q, k)
+        out = render_rays(g, q, k, self.rays, self.st)
+        L = dr.sum(dr.sum(out * m.Array4f(*self.W.T)))
+        img = np.stack([out.x.numpy(), out.y.numpy(), out.z.numpy(), out.w.numpy()], 1)
+        if tangents is not None:
+            tg, tq, tk = tangents
+            dr.set_grad(g, m.Float(tg.ravel()))
+            dr.set_grad(q, m.Float(tq.ravel()))
+            dr.set_grad(k, m.Float(tk))
+            dr.forward_to(L)
+            return img, float(dr.grad(L)[0])
+        dr.backward(L)
+        return img, (g.grad.numpy().reshape(self.s.shape), q.grad.numpy().reshape(self.q.shape),
+                     k.grad.numpy())
+
+    # JAX ------------------------------------------------------------------------------
+    def jax_loss(self, dtype=jnp.float32):
+        o, d = self.rays.origins.astype(dtype), self.rays.directions.astype(dtype)
+        W = jnp.asarray(self.W, dtype)
+
+        def L(s, q, k):
+            img = reference.render_rays(s, q, k, o, d, dtype=dtype, **self.kw)
+            return jnp.sum(W * img), img
+        return L
+
+
+def gradcheck(volume, tf, cameras, *, step=0.5, background=(0.0, 0.0, 0.0), jitter_seed=None,
+              early_termination=None, seed=0, fd_entries=6, fd_scheme="central",
+              tol: Tolerances | None = None, progress=None) -> list[Row]:
+    """Run checks 1–4 on one scene; returns the table rows."""
+    tol = tol or Tolerances()
+    say = progress or (lambda msg: None)
+    P = _Problem(volume, tf, cameras, step, background, jitter_seed, early_termination, seed)
+    rows = []
+
+    say("rendering with Dr.Jit and JAX (float32)")
+    img_dr, (gg, gq, gk) = P.drjit()
+    L32 = P.jax_loss(jnp.float32)
+    (val, img_jx), grads = jax.value_and_grad(L32, argnums=(0, 1, 2), has_aux=True)(
+        jnp.asarray(P.s), jnp.asarray(P.q), jnp.asarray(P.k))
+    img_jx = np.asarray(img_jx)
+    peak = max(float(np.abs(img_jx[:, :3]).max()), 1e-30)
+    diff = float(np.abs(img_dr - img_jx).max()) / peak
+    rows.append(Row("image RGBA", "JAX float32", float(np.abs(img_dr - img_jx).mean()) / peak, diff,
+                    1.0, f"max <= {tol.image:g} x max radiance", diff <= tol.image))
+
+    for name, a, b in (("grad q", gq, grads[1]), ("grad kappa", gk, grads[2]), ("grad voxels", gg, grads[0])):
+        mean, mx, cos = _rel(a, b)
+        ok = mean <= tol.grad_mean and mx <= tol.grad_max and cos >= tol.cosine
+        rows.append(Row(name, "jax.grad float32", mean, mx, cos,
+                        f"mean <= {tol.grad_mean:g}, max <= {tol.grad_max:g}, cos >= {tol.cosine}", ok))
+
+    say("forward mode vs jax.jvp")
+    rng = np.random.default_rng(seed + 1)
+    rels, dots = [], []
+    for _ in range(3):
+        t = (rng.standard_normal(P.s.shape).astype(np.float32),
+             rng.standard_normal(P.q.shape).astype(np.float32),
+             rng.standard_normal(P.k.shape).astype(np.float32))
+        _, jd = P.drjit(tangents=t)
+        _, (jj, _) = jax.jvp(L32, (jnp.asarray(P.s), jnp.asarray(P.q), jnp.asarray(P.k)),
+                             tuple(jnp.asarray(x) for x in t))
+        scale = (np.abs(gg).ravel() @ np.abs(t[0]).ravel() + np.abs(gq).ravel() @ np.abs(t[1]).ravel()
+                 + np.abs(gk) @ np.abs(t[2]))
+        rels.append(abs(jd - float(jj)) / max(scale, 1e-30))
+        dots.append((jd, float(jj)))
+    a, b = np.array(dots).T
+    mx = float(max(rels))
+    rows.append(Row("JVP (3 random directions)", "jax.jvp float32", float(np.mean(rels)), mx,
+                    _rel(a, b)[2], f"max <= {tol.jvp:g}", mx <= tol.jvp))
+
+    say("float64 jax.grad vs central differences")
+    with jax.enable_x64(True):
+        L64 = P.jax_loss(jnp.float64)
+        s64, q64, k64 = (jnp.asarray(x, jnp.float64) for x in (P.s, P.q, P.k))
+        g64 = jax.grad(lambda s, q, k: L64(s, q, k)[0], argnums=(0, 1, 2))(s64, q64, k64)
+        f = jax.jit(lambda s, q, k: L64(s, q, k)[0])
+        eps64 = float(np.finfo(np.float64).eps)
+        eps = eps64 ** (1 / 3) if fd_scheme == "central" else 1e-9
+        pick = np.random.default_rng(seed + 2)
+        for name, which, g in (("q", 1, g64[1]), ("kappa", 2, g64[2]), ("voxels", 0, g64[0])):
+            base = [s64, q64, k64][which]
+            g = np.asarray(g).ravel()
+            order = np.argsort(-np.abs(g))
+            idx = np.concatenate([order[:fd_entries // 2],
+                                  pick.choice(g.size, fd_entries - fd_entries // 2, replace=False)])
+            fd = []
+            for i in idx:
+                h = eps * max(1.0, abs(float(base.ravel()[i])))
+                e = jnp.zeros(base.size, jnp.float64).at[i].set(h).reshape(base.shape)
+                args_p = [s64, q64, k64]
+                args_m = [s64, q64, k64]
+                args_p[which] = base + e
+                args_m[which] = base - e
+                if fd_scheme == "central":
+                    fd.append((float(f(*args_p)) - float(f(*args_m))) / (2 * h))
+                else:
+                    fd.append((float(f(*args_p)) - float(f(s64, q64, k64))) / h)
+            mean, mx, cos = _rel(g[idx], np.array(fd), floor=1e-2)
+            tol_fd = tol.fd64 if fd_scheme == "central" else 10 * tol.fd64
+            rows.append(Row(f"grad {name} ({len(idx)} entries)", f"float64 {fd_scheme} differences",
+                            mean, mx, cos, f"max <= {tol_fd:g}", mx <= tol_fd))
+    return rows
+
+
+def format_table(rows: list[Row]) -> str:
+    head = f"{'quantity':28s} {'oracle':28s} {'mean rel':>10s} {'max rel':>10s} {'cosine':>10s}  result"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(f"{r.quantity:28s} {r.oracle:28s} {r.mean_rel:10.2e} {r.max_rel:10.2e} "
+                     f"{r.cosine:10.7f}  {'pass' if r.passed else 'FAIL'}  ({r.threshold})")
+    return "\n".join(lines)
+
+
+def add_arguments(p):
+    p.add_argument("scene", help="scene TOML file")
+    p.add_argument("--transfer", help="TOML file whose [transfer] table replaces the scene's")
+    p.add_argument("--views", type=int, default=2, help="how many of the scene's views to check (default 2)")
+    p.add_argument("--width", type=int, default=48, help="image width for the check (default 48)")
+    p.add_argument("--height", type=int, default=48, help="image height for the check (default 48)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", help="also write the rows to this JSON file")
+
+
+def run(args) -> int:
+    import json
+
+    from .io import atomic_write_bytes
+    from .scene import load_scene
+    from .transfer import TransferFunction
+
+    scene = load_scene(args.scene)
+    tf = TransferFunction.load(args.transfer) if args.transfer else scene.transfer
+    if tf is None:
+        raise SystemExit(f"dvr gradcheck: the scene {args.scene} has no [transfer] table; pass --transfer FILE")
+    cams = [c.with_size(args.width, args.height) for c in scene.cameras[: max(1, args.views)]]
+    rows = gradcheck(scene.volume, tf, cams, step=scene.step, background=scene.background,
+                     jitter_seed=scene.jitter_seed, early_termination=scene.early_termination,
+                     seed=args.seed, progress=lambda m: print(f"[gradcheck] {m}", flush=True))
+    print(format_table(rows))
+    if args.json:
+        atomic_write_bytes(args.json, json.dumps([r.as_dict() for r in rows], indent=2).encode())
+    ok = all(r.passed for r in rows)
+    print("gradcheck:", "all checks passed" if ok else "SOME CHECKS FAILED")
+    return 0 if ok else 1
