@@ -107,6 +107,12 @@ class DrjitRenderer:
         self.counts.forward += 1
         return self._to_np(out)
 
+    def render_for_vjp(self, emission, absorption) -> np.ndarray:
+        """Images (N, 4), keeping the AD graph so that the next :meth:`vjp` at the same TF
+        runs the adjoint alone (one forward + one adjoint per gradient)."""
+        q, k = self._check(emission, absorption)
+        return self._to_np(self._graph(q, k)[2])
+
     def vjp(self, emission, absorption, cotangent) -> tuple[np.ndarray, np.ndarray]:
         """``(∂⟨ct, img⟩/∂q (R, 3), ∂⟨ct, img⟩/∂κ (R,))`` by the replayed adjoint."""
         q, k = self._check(emission, absorption)
@@ -184,7 +190,7 @@ def jax_render_vjp(renderer: DrjitRenderer):
         return jax.pure_callback(renderer.render, _shape(renderer), q, k)
 
     def fwd(q, k):
-        return f(q, k), (q, k)
+        return jax.pure_callback(renderer.render_for_vjp, _shape(renderer), q, k), (q, k)
 
     def bwd(res, ct):
         q, k = res

@@ -1,0 +1,84 @@
+"""Overhead of calling the Dr.Jit renderer from JAX (``dvr.bridge``), printed as JSON.
+
+On the CT head scene at 128×128 (one view, the scene's TF), with kernels cached (each
+timing is the median of 5 calls after 2 warm-up calls):
+
+- ``render_s``: ``DrjitRenderer.render`` called directly (NumPy in and out);
+- ``bridge_render_s``: the same through a jitted JAX function (``jax_render_vjp``);
+- ``grad_direct_s``: ``render_for_vjp`` + ``vjp`` called directly;
+- ``bridge_grad_s``: a jitted ``jax.value_and_grad`` of an L2 loss through the bridge;
+- ``overhead_*``: the differences, and as fractions of the direct times.
+
+Usage: ``python bench/bridge.py [--size 128]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from dvr.bridge import DrjitRenderer, jax_render_vjp  # noqa: E402
+from dvr.scene import load_scene  # noqa: E402
+
+
+def _time(fn, reps=5, warm=2):
+    for _ in range(warm):
+        fn()
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=128)
+    a = ap.parse_args()
+    sc = load_scene(ROOT / "scenes" / "ct_head.toml")
+    cam = sc.cameras[0].with_size(a.size, a.size)
+    tf = sc.transfer
+    r = DrjitRenderer(sc.volume, [cam], tf.knots, sc.step, sc.background)
+    q, k = tf.emission.astype(np.float32), tf.absorption.astype(np.float32)
+    target = r.render(q, k) * 0.9
+
+    render_s = _time(lambda: r.render(q, k))
+    f = jax_render_vjp(r)
+    fj = jax.jit(f)
+    bridge_render_s = _time(lambda: fj(q, k).block_until_ready())
+
+    def direct_grad():
+        img = r.render_for_vjp(q, k)
+        r.vjp(q, k, 2 * (img - target))
+    grad_direct_s = _time(direct_grad)
+    tj = jnp.asarray(target)
+    vg = jax.jit(jax.value_and_grad(lambda a, b: jnp.sum((f(a, b) - tj) ** 2), argnums=(0, 1)))
+    bridge_grad_s = _time(lambda: jax.block_until_ready(vg(q, k)))
+    out = {
+        "scene": "scenes/ct_head.toml", "image": [a.size, a.size], "kernels": "cached",
+        "render_s": render_s, "bridge_render_s": bridge_render_s,
+        "overhead_render_s": bridge_render_s - render_s,
+        "overhead_render_fraction": (bridge_render_s - render_s) / render_s,
+        "grad_direct_s": grad_direct_s, "bridge_grad_s": bridge_grad_s,
+        "overhead_grad_s": bridge_grad_s - grad_direct_s,
+        "overhead_grad_fraction": (bridge_grad_s - grad_direct_s) / grad_direct_s,
+        "note": "both gradients are one primal pass (graph kept) + one replayed adjoint; "
+                "other processes on the machine make these timings noisy: compare within one run",
+    }
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
