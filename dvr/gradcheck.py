@@ -2,16 +2,23 @@
 
 Checks (each a row: quantity, oracle, mean/max relative error, cosine, pass/fail):
 
-1. images: Dr.Jit vs JAX float32, max |a − b| ≤ ``image_tol`` × max radiance;
+1. images: Dr.Jit vs JAX float32 (and vs JAX float64), max |a − b| ≤ ``image_tol`` ×
+   max radiance, or twice the float32 reference's own distance from float64 where that
+   is larger (sample positions in float32 world coordinates carry ~6e-8·|x| of rounding,
+   which on sharp uint8 data moves s by ~1e-5 and the image by a few 1e-5);
 2. reverse gradients of ``L = Σ W ⊙ image`` (W fixed random weights) w.r.t. q, κ and the
    voxels: Dr.Jit replay adjoint vs ``jax.grad`` (float32), relative error
    ``|a − b| / max(|b|, ε)`` with ε = 1e-3·max|b| (mean and max), and the cosine of the
    whole vectors (≥ ``cosine_min``);
+   Both renderers also run in float64, where they must agree to 1e-7 (images and every
+   gradient entry; typically 1e-13, more only where a sample lies within rounding of a TF
+   knot): that is the check of the semantics, free of float32 rounding.
 3. forward mode: Dr.Jit ``dr.forward`` vs ``jax.jvp`` along random directions;
 4. the reference itself: ``jax.grad`` in float64 vs float64 central differences on a few
-   knots and voxels, with ``h = eps^(1/3)·max(1, |x|)``: the optimal step of a central
-   difference (truncation ~h², rounding ~eps·|L|/h). ``h = √eps`` leaves a rounding error
-   of ~1e-8·|L|/|g|, which exceeds 1e-5 for small entries. Where samples sit exactly on
+   knots (five-point stencil, ``h = eps^(1/5)·max(1, |x|)``, truncation ~h⁴) and voxels
+   (two-point, ``h = eps^(1/3)·max(1, |x|)``, narrow enough not to straddle a TF kink).
+   The two-point ``h = √eps`` leaves a rounding error of ~1e-8·|L|/|g|, which exceeds
+   1e-6 for the small entries of a loss summed over many pixels. Where samples sit exactly on
    TF knots (a kink of κ(s)), ``fd_scheme="forward"`` uses one-sided differences
    (s + h stays in the segment that the segment rule picks, theory §3 and §6).
 
@@ -56,6 +63,7 @@ class Tolerances:
     cosine: float = 0.99999    # cosine similarity of gradient vectors
     jvp: float = 1e-4          # relative error of directional derivatives
     fd64: float = 1e-6         # float64 jax.grad vs finite differences, max relative
+    f64: float = 1e-7          # Dr.Jit float64 vs JAX float64, images and gradients
 
 
 def _rel(a, b, floor=1e-3):
@@ -75,6 +83,7 @@ class _Problem:
         self.volume, self.tf, self.cameras = volume, tf, list(cameras)
         self.rays = Rays.from_cameras(self.cameras, volume, jitter_seed)
         self.st = make_settings(volume, tf.knots, step, background, early_termination)
+        self.st64 = make_settings(volume, tf.knots, step, background, early_termination, double=True)
         self.W = np.random.default_rng(seed).random((self.rays.count, 4)).astype(np.float32)
         self.kw = dict(spacing=volume.spacing, origin=volume.origin,
                        step_length=self.st.step, background=self.st.background,
@@ -85,11 +94,12 @@ class _Problem:
         self.k = tf.absorption.astype(np.float32)
 
     # Dr.Jit ---------------------------------------------------------------------------
-    def drjit(self, tangents=None):
-        m = types()
+    def drjit(self, tangents=None, double=False):
+        m = types(double)
+        st = self.st64 if double else self.st
         g, q, k = m.Float(self.s.ravel()), m.Float(self.q.ravel()), m.Float(self.k)
         dr.enable_grad(g, q, k)
-        out = render_rays(g, q, k, self.rays, self.st)
+        out = render_rays(g, q, k, self.rays, st)
         L = dr.sum(dr.sum(out * m.Array4f(*self.W.T)))
         img = np.stack([out.x.numpy(), out.y.numpy(), out.z.numpy(), out.w.numpy()], 1)
         if tangents is not None:
@@ -123,22 +133,54 @@ def gradcheck(volume, tf, cameras, *, step=0.5, background=(0.0, 0.0, 0.0), jitt
     P = _Problem(volume, tf, cameras, step, background, jitter_seed, early_termination, seed)
     rows = []
 
-    say("rendering with Dr.Jit and JAX (float32)")
+    say("rendering with Dr.Jit and JAX (float32), and JAX float64")
     img_dr, (gg, gq, gk) = P.drjit()
     L32 = P.jax_loss(jnp.float32)
     (val, img_jx), grads = jax.value_and_grad(L32, argnums=(0, 1, 2), has_aux=True)(
         jnp.asarray(P.s), jnp.asarray(P.q), jnp.asarray(P.k))
     img_jx = np.asarray(img_jx)
-    peak = max(float(np.abs(img_jx[:, :3]).max()), 1e-30)
+    with jax.enable_x64(True):
+        L64 = P.jax_loss(jnp.float64)
+        s64, q64, k64 = (jnp.asarray(x, jnp.float64) for x in (P.s, tf.emission, tf.absorption))
+        (_, img64), g64 = jax.value_and_grad(L64, argnums=(0, 1, 2), has_aux=True)(s64, q64, k64)
+        img64, g64 = np.asarray(img64), [np.asarray(x) for x in g64]
+    P.q, P.k = tf.emission, tf.absorption  # the float64 Dr.Jit pass gets float64 knots
+    img_dr64, (gg64, gq64, gk64) = P.drjit(double=True)
+    P.q, P.k = tf.emission.astype(np.float32), tf.absorption.astype(np.float32)
+    peak = max(float(np.abs(img64[:, :3]).max()), 1e-30)
+    # The float32 floor: how far the float32 reference itself is from float64. Two float32
+    # implementations cannot be expected to agree better than about twice that.
+    floor32 = float(np.abs(img_jx - img64).max()) / peak
+    thr = max(tol.image, 2 * floor32)
     diff = float(np.abs(img_dr - img_jx).max()) / peak
     rows.append(Row("image RGBA", "JAX float32", float(np.abs(img_dr - img_jx).mean()) / peak, diff,
-                    1.0, f"max <= {tol.image:g} x max radiance", diff <= tol.image))
+                    1.0, f"max <= {thr:.2g} x max radiance (floor32 {floor32:.1e})", diff <= thr))
+    # Against float64 truth, float32 compositing of n steps may lose ~n·eps32 (a product of
+    # n transmittance factors), so the bound is max(image tol, 2·n_max·eps32).
+    n_max = int(np.ceil(P.rays.segment_lengths.max() / P.st.step)) + 1
+    thr64 = max(tol.image, 2 * n_max * float(np.finfo(np.float32).eps))
+    d64 = float(np.abs(img_dr - img64).max()) / peak
+    rows.append(Row("image RGBA", "JAX float64", float(np.abs(img_dr - img64).mean()) / peak, d64,
+                    1.0, f"max <= {thr64:.2g} x max radiance (2 n eps32, n = {n_max})", d64 <= thr64))
 
-    for name, a, b in (("grad q", gq, grads[1]), ("grad kappa", gk, grads[2]), ("grad voxels", gg, grads[0])):
+    # Both implementations in float64: the same quadrature must agree to rounding.
+    e_img = float(np.abs(img_dr64 - img64).max()) / peak
+    rows.append(Row("image RGBA (float64)", "JAX float64", e_img, e_img, 1.0, f"max <= {tol.f64:g}",
+                    e_img <= tol.f64))
+    for name, a, c in (("grad q (float64)", gq64, g64[1]), ("grad kappa (float64)", gk64, g64[2]),
+                       ("grad voxels (float64)", gg64, g64[0])):
+        mean, mx, cos = _rel(a, c)
+        rows.append(Row(name, "jax.grad float64", mean, mx, cos, f"max <= {tol.f64:g}", mx <= tol.f64))
+
+    for name, a, b, c in (("grad q", gq, grads[1], g64[1]), ("grad kappa", gk, grads[2], g64[2]),
+                          ("grad voxels", gg, grads[0], g64[0])):
         mean, mx, cos = _rel(a, b)
-        ok = mean <= tol.grad_mean and mx <= tol.grad_max and cos >= tol.cosine
+        fm, fx, fc = _rel(np.asarray(b), c)  # float32 reference vs float64: its own floor
+        t_mean, t_max = max(tol.grad_mean, 2 * fm), max(tol.grad_max, 2 * fx)
+        t_cos = min(tol.cosine, 1 - 2 * (1 - fc))
+        ok = mean <= t_mean and mx <= t_max and cos >= t_cos
         rows.append(Row(name, "jax.grad float32", mean, mx, cos,
-                        f"mean <= {tol.grad_mean:g}, max <= {tol.grad_max:g}, cos >= {tol.cosine}", ok))
+                        f"mean <= {t_mean:.2g}, max <= {t_max:.2g}, cos >= {t_cos:.7f}", ok))
 
     say("forward mode vs jax.jvp")
     rng = np.random.default_rng(seed + 1)
@@ -161,12 +203,12 @@ def gradcheck(volume, tf, cameras, *, step=0.5, background=(0.0, 0.0, 0.0), jitt
 
     say("float64 jax.grad vs central differences")
     with jax.enable_x64(True):
-        L64 = P.jax_loss(jnp.float64)
-        s64, q64, k64 = (jnp.asarray(x, jnp.float64) for x in (P.s, P.q, P.k))
-        g64 = jax.grad(lambda s, q, k: L64(s, q, k)[0], argnums=(0, 1, 2))(s64, q64, k64)
         f = jax.jit(lambda s, q, k: L64(s, q, k)[0])
         eps64 = float(np.finfo(np.float64).eps)
-        eps = eps64 ** (1 / 3) if fd_scheme == "central" else 1e-9
+        # central differences: the five-point stencil (error O(h⁴), h ~ eps^(1/5)) for the
+        # knots, on which the image depends smoothly; the two-point one with
+        # h ~ eps^(1/3) for voxels, whose κ(s(v)) has kinks that a wide stencil straddles.
+        # forward: one-sided, h = 1e-9 (for samples exactly on a TF knot).
         pick = np.random.default_rng(seed + 2)
         for name, which, g in (("q", 1, g64[1]), ("kappa", 2, g64[2]), ("voxels", 0, g64[0])):
             base = [s64, q64, k64][which]
@@ -174,18 +216,26 @@ def gradcheck(volume, tf, cameras, *, step=0.5, background=(0.0, 0.0, 0.0), jitt
             order = np.argsort(-np.abs(g))
             idx = np.concatenate([order[:fd_entries // 2],
                                   pick.choice(g.size, fd_entries - fd_entries // 2, replace=False)])
+
+            def at(i, h):
+                args = [s64, q64, k64]
+                e = jnp.zeros(base.size, jnp.float64).at[i].set(h).reshape(base.shape)
+                args[which] = base + e
+                return float(f(*args))
             fd = []
             for i in idx:
-                h = eps * max(1.0, abs(float(base.ravel()[i])))
-                e = jnp.zeros(base.size, jnp.float64).at[i].set(h).reshape(base.shape)
-                args_p = [s64, q64, k64]
-                args_m = [s64, q64, k64]
-                args_p[which] = base + e
-                args_m[which] = base - e
-                if fd_scheme == "central":
-                    fd.append((float(f(*args_p)) - float(f(*args_m))) / (2 * h))
+                # Step scale: the entry's own size, floored at 1e-2 of the largest entry
+                # (an absolute h ~ 1e-3 on κ ~ 0.1/mm over a 300 mm ray would make h·L
+                # large enough for the stencil's truncation error to show).
+                x = max(abs(float(base.ravel()[i])), 1e-2 * float(jnp.abs(base).max()), 1e-12)
+                if fd_scheme == "forward":
+                    fd.append((at(i, 1e-9 * x) - at(i, 0.0)) / (1e-9 * x))
+                elif which == 0:
+                    h = eps64 ** (1 / 3) * x
+                    fd.append((at(i, h) - at(i, -h)) / (2 * h))
                 else:
-                    fd.append((float(f(*args_p)) - float(f(s64, q64, k64))) / h)
+                    h = eps64 ** 0.2 * x
+                    fd.append((-at(i, 2 * h) + 8 * at(i, h) - 8 * at(i, -h) + at(i, -2 * h)) / (12 * h))
             mean, mx, cos = _rel(g[idx], np.array(fd), floor=1e-2)
             tol_fd = tol.fd64 if fd_scheme == "central" else 10 * tol.fd64
             rows.append(Row(f"grad {name} ({len(idx)} entries)", f"float64 {fd_scheme} differences",
@@ -210,6 +260,10 @@ def add_arguments(p):
     p.add_argument("--height", type=int, default=48, help="image height for the check (default 48)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="also write the rows to this JSON file")
+    p.add_argument("--image-tol", type=float, default=Tolerances.image,
+                   help="max |Dr.Jit - JAX| / max radiance (default %(default)g)")
+    p.add_argument("--cosine-min", type=float, default=Tolerances.cosine,
+                   help="minimum gradient cosine similarity (default %(default)g)")
 
 
 def run(args) -> int:
@@ -226,7 +280,8 @@ def run(args) -> int:
     cams = [c.with_size(args.width, args.height) for c in scene.cameras[: max(1, args.views)]]
     rows = gradcheck(scene.volume, tf, cams, step=scene.step, background=scene.background,
                      jitter_seed=scene.jitter_seed, early_termination=scene.early_termination,
-                     seed=args.seed, progress=lambda m: print(f"[gradcheck] {m}", flush=True))
+                     seed=args.seed, tol=Tolerances(image=args.image_tol, cosine=args.cosine_min),
+                     progress=lambda m: print(f"[gradcheck] {m}", flush=True))
     print(format_table(rows))
     if args.json:
         atomic_write_bytes(args.json, json.dumps([r.as_dict() for r in rows], indent=2).encode())

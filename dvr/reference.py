@@ -186,7 +186,8 @@ def sample_trilinear(s_grid, points, origin, spacing):
 def transfer_lookup(s, emission, absorption):
     """``(q(s), κ(s))`` on R uniform knots ``s_k = k/(R − 1)``.
 
-    ``s`` is clamped to [0, 1] (gradient 1 inside the closed interval, 0 outside);
+    ``s`` is clamped to [0, 1] with the derivative passed straight through (interpolated
+    s leaves [0, 1] only by rounding);
     ``u = s(R − 1)``, ``k = min(floor(u), R − 2)``, ``f = u − k``,
     ``κ = (1 − f)κ_k + fκ_{k+1}`` and likewise each channel of q.
 
@@ -200,7 +201,9 @@ def transfer_lookup(s, emission, absorption):
     k_k = jnp.asarray(absorption)
     R = k_k.shape[0]
     s = jnp.asarray(s)
-    s = jnp.where(s < 0, jnp.zeros_like(s), jnp.where(s > 1, jnp.ones_like(s), s))
+    # Straight-through clamp (theory §6): s leaves [0, 1] only by rounding, since the grid
+    # holds clamped values, so the derivative is the slope of the segment in use.
+    s = s + lax.stop_gradient(jnp.clip(s, 0, 1) - s)
     u = s * (R - 1)
     kf = jnp.minimum(jnp.floor(u), R - 2)
     k = kf.astype(jnp.int32)

@@ -108,12 +108,18 @@ class Rays:
         return Rays(o, d, volume, xi)
 
     def drjit(self, m) -> Ray:
+        """The rays as Dr.Jit arrays of the type set ``m`` (float32 or float64)."""
         if self._dr is None or self._dr[0] is not m:
-            ray = Ray(m.Array3f(*(self.origins.T.astype(np.float32))),
-                      m.Array3f(*(self.directions.T.astype(np.float32))),
-                      m.Float(self.t_start.astype(np.float32)),
-                      m.Float(self.t_far.astype(np.float32)),
-                      m.Float(self.xi))
+            dt = np.float64 if m.Float.__name__.endswith("64") else np.float32
+            # Rays restart at their entry point (computed in float64 here), so the marcher's
+            # t runs over [0, L] and sample positions carry no rounding from the eye's
+            # distance: t_start' = 0, t_far' = L (a miss keeps t_far' <= t_start').
+            entry = self.origins + self.t_start[:, None] * self.directions
+            ray = Ray(m.Array3f(*(entry.T.astype(dt))),
+                      m.Array3f(*(self.directions.T.astype(dt))),
+                      m.Float(np.zeros(self.count, dt)),
+                      m.Float(np.where(self.t_far > self.t_start, self.t_far - self.t_start, -1.0).astype(dt)),
+                      m.Float(self.xi.astype(dt)))
             self._dr = (m, ray)
         return self._dr[1]
 

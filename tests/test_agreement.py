@@ -74,3 +74,47 @@ EDGE = list(_edge_cases())
 @pytest.mark.parametrize("name,volume,tf,cams,kw", EDGE, ids=[e[0] for e in EDGE])
 def test_edge_cases(name, volume, tf, cams, kw):
     _run(volume, tf, cams, background=(0.1, 0.2, 0.3), **kw)
+
+
+def _scene_cases():
+    from dvr.scene import load_scene
+
+    for name in ("analytic", "ct_head", "ct_chest"):
+        sc = load_scene(ROOT / "scenes" / f"{name}.toml")
+        v = sc.volume
+        pin = [c.with_size(24, 24) for c in sc.cameras[:2]]
+        ortho = dvr.Camera(tuple(v.center + np.array([0.0, -2.0, 0.6]) * v.diagonal), tuple(v.center),
+                           width=20, height_px=20, projection="orthographic", height=0.9 * v.diagonal)
+        yield name, sc, pin + [ortho]
+
+
+SCENES = list(_scene_cases())
+
+
+@pytest.mark.parametrize("name,scene,cams", SCENES, ids=[s[0] for s in SCENES])
+def test_shipped_scenes_pinhole_and_orthographic(name, scene, cams):
+    _run(scene.volume, scene.transfer, cams, step=scene.step, background=(0.05, 0.1, 0.2))
+
+
+def test_cli_exit_status(tmp_path, monkeypatch):
+    import json
+
+    import dvr.gradcheck as gc
+    from dvr.cli import main
+
+    scene = str(ROOT / "scenes" / "analytic.toml")
+    out = tmp_path / "rows.json"
+    assert main(["gradcheck", scene, "--views", "1", "--width", "12", "--height", "12",
+                 "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    assert {r["quantity"] for r in rows} >= {"image RGBA", "grad q", "grad kappa", "grad voxels"}
+    assert all(r["passed"] for r in rows)
+    # a failing row (as a renderer bug would produce) must give exit status 1
+    real = gc.gradcheck
+
+    def broken(*a, **k):
+        rows = real(*a, **k)
+        rows[0].passed = False
+        return rows
+    monkeypatch.setattr(gc, "gradcheck", broken)
+    assert main(["gradcheck", scene, "--views", "1", "--width", "12", "--height", "12"]) == 1
