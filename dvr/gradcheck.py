@@ -208,7 +208,7 @@ def gradcheck(volume, tf, cameras, *, step=0.5, background=(0.0, 0.0, 0.0), jitt
         # central differences: the five-point stencil (error O(h⁴), h ~ eps^(1/5)) for the
         # knots, on which the image depends smoothly; the two-point one with
         # h ~ eps^(1/3) for voxels, whose κ(s(v)) has kinks that a wide stencil straddles.
-        # forward: one-sided, h = 1e-9 (for samples exactly on a TF knot).
+        # forward: one-sided, h = √eps (for samples exactly on a TF knot).
         pick = np.random.default_rng(seed + 2)
         for name, which, g in (("q", 1, g64[1]), ("kappa", 2, g64[2]), ("voxels", 0, g64[0])):
             base = [s64, q64, k64][which]
@@ -229,7 +229,8 @@ def gradcheck(volume, tf, cameras, *, step=0.5, background=(0.0, 0.0, 0.0), jitt
                 # large enough for the stencil's truncation error to show).
                 x = max(abs(float(base.ravel()[i])), 1e-2 * float(jnp.abs(base).max()), 1e-12)
                 if fd_scheme == "forward":
-                    fd.append((at(i, 1e-9 * x) - at(i, 0.0)) / (1e-9 * x))
+                    h = eps64 ** 0.5 * x
+                    fd.append((at(i, h) - at(i, 0.0)) / h)
                 elif which == 0:
                     h = eps64 ** (1 / 3) * x
                     fd.append((at(i, h) - at(i, -h)) / (2 * h))
