@@ -413,7 +413,9 @@ def write_vol(path, data, box_min=(0.0, 0.0, 0.0), box_max=(1.0, 1.0, 1.0)) -> N
     ``data``: finite array ``(nz, ny, nx)`` or ``(nz, ny, nx, C)`` indexed ``[z, y, x(, c)]``,
     stored as float32 (a C-order ``[z, y, x]`` array already has the file's layout, x
     fastest). ``box_min``, ``box_max``: world box in x, y, z order, ``box_max > box_min``
-    (stored as float32). Mitsuba's ``gridvolume`` maps this box onto the voxel cells.
+    (stored as float32; dvr reads spacing and origin from it). Mitsuba 3.9's
+    ``gridvolume`` ignores the stored box: its ``to_world`` alone places the grid (see
+    ``dvr.mitsuba``).
     """
     f = "write_vol"
     try:
