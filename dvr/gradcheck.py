@@ -62,7 +62,8 @@ class Tolerances:
     grad_max: float = 1e-2     # max relative error (entries ≥ 1e-3·max only)
     cosine: float = 0.99999    # cosine similarity of gradient vectors
     jvp: float = 1e-4          # relative error of directional derivatives
-    fd64: float = 1e-6         # float64 jax.grad vs finite differences, max relative
+    fd64: float = 1e-6         # float64 jax.grad vs finite differences (knots), max relative
+    fd64_voxels: float = 5e-6  # the same for voxels: two-point stencil, rounding ~eps·L/(h·g)
     f64: float = 1e-7          # Dr.Jit float64 vs JAX float64, images and gradients
 
 
@@ -238,7 +239,9 @@ def gradcheck(volume, tf, cameras, *, step=0.5, background=(0.0, 0.0, 0.0), jitt
                     h = eps64 ** 0.2 * x
                     fd.append((-at(i, 2 * h) + 8 * at(i, h) - 8 * at(i, -h) + at(i, -2 * h)) / (12 * h))
             mean, mx, cos = _rel(g[idx], np.array(fd), floor=1e-2)
-            tol_fd = tol.fd64 if fd_scheme == "central" else 10 * tol.fd64
+            tol_fd = tol.fd64_voxels if which == 0 else tol.fd64
+            if fd_scheme == "forward":
+                tol_fd *= 10
             rows.append(Row(f"grad {name} ({len(idx)} entries)", f"float64 {fd_scheme} differences",
                             mean, mx, cos, f"max <= {tol_fd:g}", mx <= tol_fd))
     return rows

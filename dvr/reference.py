@@ -192,8 +192,9 @@ def transfer_lookup(s, emission, absorption):
     ``κ = (1 − f)κ_k + fκ_{k+1}`` and likewise each channel of q.
 
     Args:
-        s: any shape; emission ``(R, 3)`` (radiance per world unit); absorption ``(R,)``
-        (per world unit).
+        s: any shape.
+        emission: ``(R, 3)``, radiance per world unit.
+        absorption: ``(R,)``, per world unit.
     Returns:
         ``q`` of shape ``s.shape + (3,)`` and ``κ`` of shape ``s.shape``.
     """
