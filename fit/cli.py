@@ -1,0 +1,137 @@
+"""``dvr fit SCENE --out RUN_DIR``: fit a transfer function to target images.
+
+Without ``--targets`` the scene's ``[transfer]`` is the ground truth: the targets (the
+scene's views) and held-out views (an extra orbit, ``--heldout K``, default 4) are
+rendered from it, and the fit starts from ``--init flat`` (default) without seeing it; the
+report then includes the TF error. With ``--targets DIR`` (``view_000.exr …``, one RGBA
+EXR per scene camera, in camera order) the scene's transfer function is only a possible
+starting point (``--init scene``) and the last ``--heldout K`` (default 2) views are held
+out of the fit for validation.
+
+Writes ``RUN_DIR/transfer.toml``, ``metrics.json``, ``fit_tf.png``, ``fit_loss.png``,
+``views/*.png``, ``fitted/*.exr`` (``fit.report``) and ``checkpoint.npz`` after every
+iteration; ``--resume`` continues from it. Ctrl-C stops after the current iteration (a
+second one at once), writes the best result and exits with status 130. Prints the run
+folder at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from dvr.errors import bad
+
+_F = "dvr fit"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``dvr fit`` arguments to ``parser`` and return it."""
+    from .solve import DEFAULTS, SOLVERS
+
+    a = parser.add_argument
+    a("scene", help="scene file (.toml)")
+    a("--out", required=True, metavar="RUN_DIR", help="run folder (created)")
+    a("--targets", metavar="DIR", help="target views view_000.exr ... (default: render them "
+                                       "from the scene's transfer function, a synthetic study)")
+    a("--solver", choices=SOLVERS, default="lm",
+      help="lm (Levenberg-Marquardt, default), gn (Gauss-Newton), bfgs, adam (DiffDVR "
+           "baseline), lm_jax (LM on the pure-JAX renderer)")
+    a("--init", choices=("flat", "scene"), default="flat",
+      help="start: flat (default) or the scene's [transfer] (adam: random normal from --seed)")
+    a("--knots", type=int, default=64, metavar="R", help="TF knots to fit (default 64)")
+    a("--max-steps", type=int, metavar="N",
+      help="iterations (default: " + ", ".join(f"{k} {v['max_steps']}" for k, v in DEFAULTS.items()) + ")")
+    a("--time-budget", type=float, metavar="S", help="stop after S seconds")
+    a("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
+    a("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.npz")
+    a("--smoothness", type=float, default=1e-12, metavar="LAMBDA",
+      help="weight of the squared-first-difference prior on q and κ (default 1e-12, a "
+           "tie-breaker for rarely sampled knots; 0: off)")
+    a("--heldout", type=int, metavar="K",
+      help="held-out views (synthetic: K extra orbit views, default 4; --targets: the last "
+           "K target views, default 2)")
+    a("--views", choices=("scene", "fibonacci"), default="scene",
+      help="training views: the scene's (default) or --n-views on a Fibonacci sphere (synthetic only)")
+    a("--n-views", type=int, metavar="V", help="number of Fibonacci views (default: the scene's count)")
+    a("--rtol", type=float, help="relative tolerance of the stopping test")
+    a("--atol", type=float, help="absolute tolerance of the stopping test")
+    a("--jacobian", choices=("compressed", "full", "bridge"), default="compressed",
+      help="LM/GN Jacobian path (default compressed; see docs/fitting.md)")
+    a("--no-progress", action="store_true", help="no progress bar")
+    a("--no-images", action="store_true", help="skip the per-view PNG/EXR images")
+    return parser
+
+
+def build_problem(args):
+    """The :class:`fit.problem.FitProblem` of parsed arguments (validates every input,
+    targets included, before any fitting work)."""
+    from dvr.scene import load_scene
+
+    from .problem import FitProblem
+
+    if args.knots is None or args.knots < 2:
+        raise bad(_F, "--knots", args.knots, "an integer R >= 2")
+    if args.max_steps is not None and args.max_steps < 1:
+        raise bad(_F, "--max-steps", args.max_steps, "an integer >= 1")
+    if args.time_budget is not None and not args.time_budget > 0:
+        raise bad(_F, "--time-budget", args.time_budget, "seconds > 0")
+    if args.smoothness < 0:
+        raise bad(_F, "--smoothness", args.smoothness, "a weight >= 0")
+    if args.heldout is not None and args.heldout < 0:
+        raise bad(_F, "--heldout", args.heldout, "an integer >= 0")
+    scene = load_scene(args.scene)
+    if args.targets is not None and args.views != "scene":
+        raise bad(_F, "--views", args.views, "'scene' with --targets (the targets belong to the scene's cameras)")
+    if args.init == "scene" and scene.transfer is None:
+        raise bad(_F, "--init", "scene", "'flat' (the scene has no [transfer] table to start from)")
+    if args.targets is None and scene.transfer is None:
+        raise bad(_F, "--targets", None, "a target folder (the scene has no [transfer] table "
+                                         "to render synthetic targets from)")
+    return FitProblem.from_scene(scene, targets=args.targets, knots=args.knots,
+                                 heldout=args.heldout, views=args.views, n_views=args.n_views,
+                                 smoothness=args.smoothness)
+
+
+def run(args, callback=None) -> int:
+    """Run ``dvr fit`` for parsed ``args``; 0 when done, 130 when interrupted."""
+    from .report import write_report
+    from .solve import fit
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise bad(_F, "--out", str(out), "a folder (it is a file)")
+    problem = build_problem(args)
+    out.mkdir(parents=True, exist_ok=True)
+    result = fit(problem, args.solver, init=args.init, seed=args.seed, max_steps=args.max_steps,
+                 time_budget=args.time_budget, rtol=args.rtol, atol=args.atol, run_dir=out,
+                 resume=args.resume, callback=callback, progress=not args.no_progress,
+                 jacobian=args.jacobian)
+    m = write_report(out, result, images=not args.no_images,
+                     extra={"scene": str(args.scene), "targets": args.targets})
+    line = (f"[fit] {result.solver}: {result.iterations} iterations ({result.status}), "
+            f"loss {result.best_loss:.4g}")
+    if m.get("heldout"):
+        line += f", held-out PSNR {m['heldout']['psnr']:.2f} dB"
+    if m.get("tf_error"):
+        line += f", TF error κ {m['tf_error']['kappa']:.3g} q {m['tf_error']['q']:.3g}"
+    print(line, file=sys.stderr)
+    print(out)
+    return 130 if result.status == "interrupted" else 0
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry (``python -m fit.cli``), same behaviour as ``dvr fit``."""
+    p = argparse.ArgumentParser(prog="dvr fit", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"dvr fit: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
