@@ -43,7 +43,8 @@ import numpy as np
 
 from .errors import bad
 from .march import Ray, phi_series, tf_lookup
-from .render import Rays, make_settings, pack_table, render, types
+from .render import (Rays, compose_rgba, make_settings, pack_table, render, split_grad_out,
+                     types)
 from .shading import sample
 from .transfer import TransferFunction
 from .volume import Volume
@@ -342,15 +343,11 @@ class PreintRenderOp(dr.CustomOp):
         C, T = march_preintegrated(m, "primal", grid, pre, n, table, ray, st, n_sub)
         dr.eval(C, T)
         self.C, self.T = C, T
-        bg = st.background
-        return m.Array4f(C.x + T * bg[0], C.y + T * bg[1], C.z + T * bg[2], 1.0 - T)
+        return compose_rgba(m, C, T, st.background)
 
     def backward(self):
         m = self.m
-        g = self.grad_out()
-        bg = m.Array3f(*self.st.background)
-        dC = m.Array3f(g.x, g.y, g.z)
-        dT = dr.dot(dC, bg) - g.w
+        dC, dT = split_grad_out(m, self.grad_out(), self.st.background)
         grad_pre = dr.zeros(m.Float, dr.width(self.pre))
         grad_table = dr.zeros(m.Float, dr.width(self.table))
         march_preintegrated(m, "backward", self.grid, self.pre, self.n, self.table, self.ray,

@@ -155,6 +155,18 @@ def pack_table(m, emission, absorption):
                      dr.gather(m.Float, emission, 3 * k + dr.minimum(c, 2), ~is_k))
 
 
+def compose_rgba(m, C, T, background):
+    """The pixel of theory §5.6: ``RGB = C + T_end·background``, ``A = 1 − T_end``."""
+    bg = background
+    return m.Array4f(C.x + T * bg[0], C.y + T * bg[1], C.z + T * bg[2], 1.0 - T)
+
+
+def split_grad_out(m, g, background):
+    """``(δC, ∂L/∂T_end)`` from the gradient of RGBA: ``∂L/∂T_end = δC·bg − δA``."""
+    dC = m.Array3f(g.x, g.y, g.z)
+    return dC, dr.dot(dC, m.Array3f(*background)) - g.w
+
+
 class RenderOp(dr.CustomOp):
     """Primal: march each ray; backward: replay it; forward: tangent march."""
 
@@ -163,17 +175,13 @@ class RenderOp(dr.CustomOp):
         self.grid, self.table, self.ray, self.st = grid, table, ray, st
         self.want_grid_grad = want_grid_grad
         C, T = march(self.m, "primal", grid, table, ray, st)
-        bg = self.m.Array3f(*st.background)
         dr.eval(C, T)
         self.C, self.T = C, T
-        return self.m.Array4f(C.x + T * bg.x, C.y + T * bg.y, C.z + T * bg.z, 1.0 - T)
+        return compose_rgba(self.m, C, T, st.background)
 
     def backward(self):
         m = self.m
-        g = self.grad_out()
-        bg = m.Array3f(*self.st.background)
-        dC = m.Array3f(g.x, g.y, g.z)
-        dT = dr.dot(dC, bg) - g.w
+        dC, dT = split_grad_out(m, self.grad_out(), self.st.background)
         grad_table = dr.zeros(m.Float, dr.width(self.table))
         grad_grid = dr.zeros(m.Float, dr.width(self.grid)) if self.want_grid_grad else None
         march(m, "backward", self.grid, self.table, self.ray, self.st,
@@ -218,8 +226,7 @@ def render_rays_autodiff(grid, emission, absorption, rays: Rays, st: MarchSettin
     m = types(st.double)
     table = pack_table(m, emission, absorption)
     C, T = march(m, "primal", grid, table, rays.drjit(m), st, max_iterations=max_iterations)
-    bg = st.background
-    return m.Array4f(C.x + T * bg[0], C.y + T * bg[1], C.z + T * bg[2], 1.0 - T)
+    return compose_rgba(m, C, T, st.background)
 
 
 def max_steps(rays: Rays, st: MarchSettings) -> int:

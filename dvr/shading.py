@@ -270,7 +270,7 @@ class ShadedRenderOp(dr.CustomOp):
     """Shaded EA: primal march, replayed adjoint and tangent march w.r.t. the TF table."""
 
     def eval(self, table, grid, ray, st, sh, g_max):
-        from .render import types
+        from .render import compose_rgba, types
 
         self.m = m = types(st.double)
         self.table, self.grid, self.ray, self.st, self.sh, self.g_max = \
@@ -278,17 +278,16 @@ class ShadedRenderOp(dr.CustomOp):
         C, T = march_shaded(m, "primal", grid, table, ray, st, sh, g_max)
         dr.eval(C, T)
         self.C, self.T = C, T
-        bg = st.background
-        return m.Array4f(C.x + T * bg[0], C.y + T * bg[1], C.z + T * bg[2], 1.0 - T)
+        return compose_rgba(m, C, T, st.background)
 
     def backward(self):
+        from .render import split_grad_out
+
         m = self.m
-        g = self.grad_out()
-        bg = m.Array3f(*self.st.background)
-        dC = m.Array3f(g.x, g.y, g.z)
         grad_table = dr.zeros(m.Float, dr.width(self.table))
         march_shaded(m, "backward", self.grid, self.table, self.ray, self.st, self.sh,
-                     self.g_max, final=(self.C, self.T), grad_out=(dC, dr.dot(dC, bg) - g.w),
+                     self.g_max, final=(self.C, self.T),
+                     grad_out=split_grad_out(m, self.grad_out(), self.st.background),
                      grad_table=grad_table)
         self.set_grad_in("table", grad_table)
 
