@@ -219,6 +219,35 @@ def jacobian_paths(args):
     return out
 
 
+def plot(json_path, png_path):
+    """Held-out PSNR against solver time for every solver of a bench JSON."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = json.loads(Path(json_path).read_text())
+    fig, ax = plt.subplots(figsize=(7.5, 4))
+    entries = list(d["solvers"].items()) + [(k + " (extra)", v) for k, v in d.get("extra", {}).items()]
+    for name, r in entries:
+        tr = [(t, p_) for t, p_ in r["trace"] if p_ is not None]
+        if tr:
+            t, p_ = zip(*tr)
+            ax.plot(np.maximum(t, 1e-2), p_, lw=1.3, label=name,
+                    ls="--" if "extra" in name else "-")
+    ax.set_xscale("log")
+    ax.set_xlabel("solver time (s, log; compilation and evaluation excluded)")
+    ax.set_ylim(bottom=0)
+    ax.set_ylabel("held-out PSNR (dB)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    c = d["config"]
+    ax.set_title(f"CT head, {c['views']} views of {c['image'][0]}², R = {c['knots']}: bench/fit.py",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=100)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="64² images, R = 32, LM-JAX capped at 120 s")
@@ -234,7 +263,12 @@ def main():
                     help="run the ill-posedness study instead (views 1/2/4/8, q–κ trade-off)")
     ap.add_argument("--jacobian-paths", action="store_true",
                     help="time one LM iteration per Jacobian path / linear solver instead")
+    ap.add_argument("--plot", nargs=2, metavar=("JSON", "PNG"),
+                    help="plot held-out PSNR against time from a bench JSON, then exit")
     args = ap.parse_args()
+    if args.plot:
+        plot(*args.plot)
+        return
     if args.jacobian_paths:
         print(json.dumps(jacobian_paths(args), indent=1))
         return

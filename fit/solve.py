@@ -788,8 +788,9 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
         trace_heldout: render the held-out views after every iteration (for the trace).
         patience, stall_rtol: LM/GN/BFGS/lm_jax also stop ("stalled") when the best loss
             has not dropped by the fraction ``stall_rtol`` (default 0.1 %) within
-            ``patience`` iterations (default 10; BFGS 50): at float32 round-off optimistix
-            keeps taking or rejecting tiny steps and its own Cauchy test rarely fires.
+            ``patience`` iterations (default 10; BFGS 200, its progress comes in bursts):
+            at float32 round-off optimistix keeps taking or rejecting tiny steps and its
+            own Cauchy test rarely fires.
         ftol: they stop ("converged") once the loss L (½·mean squared residual) is below
             this: 1e-12 is an RMS residual of 1.4e-6 of the peak radiance, ~117 dB, beyond
             which exact synthetic targets only lose float32 digits.
@@ -814,7 +815,7 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
         raise bad("fit", "resume", resume, "False, or True together with run_dir")
     fp = fingerprint(problem, solver, init, seed, jacobian + (f"/{adam_smooth}" if solver == "adam" else ""))
     if patience is None:
-        patience = 50 if solver == "bfgs" else 10
+        patience = 200 if solver == "bfgs" else 10
 
     # -- start point ----------------------------------------------------------------
     if solver == "adam":
