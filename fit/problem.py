@@ -7,7 +7,7 @@ transfer function (a synthetic study: that function is then only the ground trut
 TF-error metrics, never seen by the fit).
 
 Unknowns: the knot values of q (R×3) and κ (R) on R uniform knots (theory §3), kept
-non-negative by a softplus reparametrisation and scaled to O(1):
+non-negative by a softplus reparametrisation and scaled by typical magnitudes:
 
     q_{k,c} = q_scale · softplus(z_{k,c}),   κ_k = κ_scale · softplus(z_{k,3})
 
@@ -111,10 +111,7 @@ def target_files(directory, n_views: int) -> list[Path]:
 def _check_images(func: str, param: str, images, n_views: int, height: int, width: int,
                   names=None) -> np.ndarray:
     """Validate a stack of RGBA targets: count, size, channels, finite values."""
-    if isinstance(images, np.ndarray) and images.ndim == 4:
-        imgs = list(images)
-    else:
-        imgs = list(images)
+    imgs = list(images)
     if len(imgs) != n_views:
         raise bad(func, param, f"{len(imgs)} images", f"{n_views} images, one per camera in camera order")
     out = np.empty((n_views, height, width, 4), dtype=np.float32)

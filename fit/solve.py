@@ -73,7 +73,7 @@ from dvr.transfer import TransferFunction
 
 from .checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from .metrics import psnr
-from .problem import FitProblem, sigmoid, softplus
+from .problem import FitProblem, sigmoid
 
 __all__ = ["fit", "FitResult", "SOLVERS", "DEFAULTS", "DrjitModel", "HitRenderer"]
 
@@ -87,7 +87,6 @@ DEFAULTS = {
     "adam": dict(max_steps=200, rtol=0.0, atol=0.0),
     "lm_jax": dict(max_steps=150, rtol=1e-5, atol=1e-7),
 }
-BFGS_SCALE: dict = {}
 #: LM damping relative to the mean curvature at the start: see :func:`lm_gain`
 LM_TAU = 1e-8
 ADAM_LR = 0.8
@@ -476,7 +475,6 @@ def _loss_fn(problem: FitProblem, z_fixed, kind: str, scale: float = 1.0,
     w = jnp.asarray(problem.res_weight)
     M = problem.n_residuals
     miss_sse = problem.miss_sse
-    R = problem.knots
     lam = problem.smoothness
     q_scale = problem.q_scale
     if kind == "l2":
@@ -746,7 +744,8 @@ def _make_runner(problem, solver, z0, z_fixed, y0, rtol, atol, jacobian, linear_
         run.extra_renderer = None if extra is None else extra.r
         return run, rend, model
     if solver == "bfgs":
-        scale = float(BFGS_SCALE.get("value") or problem.n_residuals)
+        scale = float(problem.n_residuals)  # M·L: optimistix BFGS starts from an identity
+        # inverse Hessian, so the loss should have O(1) curvature (L itself: 1e-4 steps)
         loss, rend, _ = _loss_fn(problem, z_fixed, "l2", scale)
         s = optx.BFGS(rtol=rtol, atol=atol)
         run = _OptxRunner(s, loss, y0, jax.ShapeDtypeStruct((), jnp.float32), {})
