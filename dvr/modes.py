@@ -43,7 +43,7 @@ import numpy as np
 from .camera import Camera, orbit
 from .errors import bad
 from .march import Ray, step_geometry, tf_lookup
-from .render import Rays, make_settings, pack_table, render, types
+from .render import Rays, make_settings, pack_table, render, split_views, types
 from .shading import Shading, blinn_phong, gradient, render_shaded_rays, sample
 from .transfer import TransferFunction
 from .volume import Volume
@@ -124,15 +124,6 @@ def _cameras(func, cameras) -> list:
     return cams
 
 
-def _split(flat: np.ndarray, cams) -> list:
-    out, start = [], 0
-    for c in cams:
-        out.append(np.ascontiguousarray(
-            flat[start:start + c.pixels].reshape(c.height_px, c.width, 4), dtype=np.float32))
-        start += c.pixels
-    return out
-
-
 def _setup(volume, tf, cams, step, background, jitter_seed, double=False):
     m = types(double)
     rays = Rays.from_cameras(cams, volume, jitter_seed)
@@ -198,7 +189,7 @@ def _stats_images(mode, volume, tf, cams, step, background, jitter_seed):
         bg = np.asarray(background, dtype=np.float64)
         rgb = np.where(hit[:, None], v[:, None], bg[None, :])
         img = np.concatenate([rgb, hit[:, None].astype(np.float64)], axis=1)
-    return _split(img, cams)
+    return split_views(img, cams)
 
 
 def mip_rays(grid, rays: Rays, st, kind: str = "max"):
@@ -289,7 +280,7 @@ def render_iso(volume: Volume, tf: TransferFunction, cameras, *, iso: float = 0.
     rgb = col[None, :] * A[:, None] + B[:, None]
     bg = np.asarray(background, dtype=np.float64)
     rgb = np.where(hit[:, None], rgb, bg[None, :])
-    return _split(np.concatenate([rgb, hit[:, None].astype(np.float64)], axis=1), cams)
+    return split_views(np.concatenate([rgb, hit[:, None].astype(np.float64)], axis=1), cams)
 
 
 # ---------------------------------------------------------------------------------------
@@ -309,7 +300,7 @@ def render_shaded(volume: Volume, tf: TransferFunction, cameras, *, step: float 
     with dr.suspend_grad():
         out = render_shaded_rays(grid, m.Float(tf.emission.ravel()), m.Float(tf.absorption),
                                  rays, st, sh, g_max)
-    return _split(np.stack([out.x.numpy(), out.y.numpy(), out.z.numpy(), out.w.numpy()], 1),
+    return split_views(np.stack([out.x.numpy(), out.y.numpy(), out.z.numpy(), out.w.numpy()], 1),
                   cams)
 
 

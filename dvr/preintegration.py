@@ -44,7 +44,7 @@ import numpy as np
 from .errors import bad
 from .march import Ray, phi_series, tf_lookup
 from .render import (Rays, compose_rgba, make_settings, pack_table, render, split_grad_out,
-                     types)
+                     split_views, types)
 from .shading import sample
 from .transfer import TransferFunction
 from .volume import Volume
@@ -394,16 +394,7 @@ def render_preintegrated(volume: Volume, tf: TransferFunction, cameras, *, step:
                                         m.Float(tf.emission.ravel().astype(np.float32)),
                                         m.Float(tf.absorption.astype(np.float32)), rays, st,
                                         resolution=resolution, samples=samples)
-    return _split(np.stack([out.x.numpy(), out.y.numpy(), out.z.numpy(), out.w.numpy()], 1), cams)
-
-
-def _split(img, cams):
-    images, start = [], 0
-    for c in cams:
-        images.append(np.ascontiguousarray(
-            img[start:start + c.pixels].reshape(c.height_px, c.width, 4), dtype=np.float32))
-        start += c.pixels
-    return images
+    return split_views(np.stack([out.x.numpy(), out.y.numpy(), out.z.numpy(), out.w.numpy()], 1), cams)
 
 
 # ---------------------------------------------------------------------------------------

@@ -234,6 +234,17 @@ def max_steps(rays: Rays, st: MarchSettings) -> int:
     return int(np.ceil(rays.segment_lengths.max() / st.step)) + 2 if rays.count else 1
 
 
+def split_views(flat, cameras) -> list:
+    """Cut per-ray RGBA rows (N, 4), all views concatenated row-major, into one float32
+    ``(H, W, 4)`` image per camera."""
+    out, start = [], 0
+    for c in cameras:
+        out.append(np.ascontiguousarray(
+            flat[start:start + c.pixels].reshape(c.height_px, c.width, 4), dtype=np.float32))
+        start += c.pixels
+    return out
+
+
 def _as_cameras(cameras):
     if isinstance(cameras, Camera):
         return [cameras], True
@@ -262,8 +273,5 @@ def render(volume: Volume, tf: TransferFunction, cameras, *, step: float = 0.5,
                           m.Float(tf.emission.ravel().astype(np.float32)),
                           m.Float(tf.absorption.astype(np.float32)), rays, st)
     img = np.stack([out.x.numpy(), out.y.numpy(), out.z.numpy(), out.w.numpy()], axis=1)
-    images, start = [], 0
-    for c in cams:
-        images.append(img[start:start + c.pixels].reshape(c.height_px, c.width, 4))
-        start += c.pixels
+    images = split_views(img, cams)
     return images[0] if single else images
