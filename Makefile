@@ -4,7 +4,7 @@
 #   make test      the test suite (bash scripts/test.sh; ARGS="-q -m 'not slow'" to pass options)
 #   make docs      the documentation site, mkdocs build --strict, into site/
 #   make serve     the documentation with live reload at http://127.0.0.1:8000
-#   make figures   regenerate every picture and table of the docs (docs/figures.py;
+#   make figures   regenerate every picture and table of the docs (docs/figures/make.py;
 #                  PARTS=gallery,fit to run some parts only)
 #   make clean-docs  remove site/
 
@@ -35,7 +35,7 @@ serve: docs-deps
 	$(PYTHON) -m mkdocs serve
 
 figures: venv
-	$(PYTHON) docs/figures.py $(if $(PARTS),--only $(PARTS))
+	$(PYTHON) docs/figures/make.py $(if $(PARTS),--only $(PARTS))
 
 clean-docs:
 	rm -rf site

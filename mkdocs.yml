@@ -37,6 +37,7 @@ nav:
   - Reference:
       - Scene files: scenes.md
       - Fitting: fitting.md
+      - Inverse rendering from Python: inverse_rendering.md
       - Python API: api.md
   - Results:
       - Gallery: gallery.md
@@ -45,7 +46,7 @@ nav:
 
 # The script and the generated includes live in docs/ but are not pages.
 exclude_docs: |
-  figures.py
+  figures/
   generated/
   __pycache__/
 
@@ -67,7 +68,7 @@ markdown_extensions:
   - pymdownx.details
   - pymdownx.superfences
   - pymdownx.snippets:
-      base_path: [docs]
+      base_path: [docs, .]
       check_paths: true
 
 plugins:

@@ -1,4 +1,4 @@
-"""Overhead of calling the Dr.Jit renderer from JAX (``dvr.bridge``), printed as JSON.
+"""Overhead of calling the Dr.Jit renderer from JAX (``dvr.jax``), printed as JSON.
 
 On the CT head scene at 128×128 (one view, the scene's TF), with kernels cached (each
 timing is the median of 5 calls after 2 warm-up calls):
@@ -28,8 +28,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from dvr.bridge import DrjitRenderer, jax_render_vjp  # noqa: E402
-from dvr.scene import load_scene  # noqa: E402
+from dvr.io import load_scene  # noqa: E402
+from dvr.jax import DrjitRenderer, jax_render_vjp  # noqa: E402
 
 
 def _time(fn, reps=5, warm=2):
@@ -50,7 +50,7 @@ def main():
     sc = load_scene(ROOT / "scenes" / "ct_head.toml")
     cam = sc.cameras[0].with_size(a.size, a.size)
     tf = sc.transfer
-    r = DrjitRenderer(sc.volume, [cam], tf.knots, sc.step, sc.background)
+    r = DrjitRenderer(sc.volume, [cam], tf.knots, sc.settings)
     q, k = tf.emission.astype(np.float32), tf.absorption.astype(np.float32)
     target = r.render(q, k) * 0.9
 

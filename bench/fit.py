@@ -39,10 +39,11 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from dvr.scene import load_scene  # noqa: E402
+from dvr.io import load_scene  # noqa: E402
+from fit.driver import fit
 from fit.metrics import tf_error  # noqa: E402
 from fit.problem import FitProblem  # noqa: E402
-from fit.solve import SOLVERS, fit  # noqa: E402
+from fit.runners import SOLVERS  # noqa: E402
 
 
 def _first_time(trace, level, key=0):
@@ -134,15 +135,15 @@ def illposed(args):
        training images against the true ones;
     3. the singular values of the (compressed) Jacobian at the solution, and the knots
        that the weakest direction moves."""
-    from fit.solve import DrjitModel
-    from dvr.transfer import TransferFunction
+    from dvr.model import TransferFunction
+    from fit.model import DrjitModel
 
     sc = load_scene(ROOT / "scenes" / "ct_head.toml")
     res = {"views": {}, "tradeoff": {}, "spectrum": {}}
     base = FitProblem.from_scene(sc, knots=64, heldout=4)
     for V in (1, 2, 4, 8):
-        p = FitProblem(sc.volume, base.cameras[:V], base.targets[:V], knots=64, step=sc.step,
-                       background=sc.background, heldout=base.heldout,
+        p = FitProblem(sc.volume, base.cameras[:V], base.targets[:V], knots=64,
+                       settings=sc.settings, heldout=base.heldout,
                        heldout_targets=base.heldout_targets, true_tf=sc.transfer)
         r = fit(p, "lm", progress=not args.no_progress, max_steps=args.max_steps or 150)
         e = tf_error(r.tf, p.true_tf, p.hist_counts, p.hist_edges)
@@ -152,7 +153,7 @@ def illposed(args):
         from fit.metrics import psnr
         z = r.z_best
         m = DrjitModel(p, z)
-        _, Jc = m._compressed(p.z_to_y(z).astype(np.float32))
+        _, Jc = m.compressed(p.params.y_of(z).astype(np.float32))
         sv = np.linalg.svd(np.asarray(Jc, np.float64), compute_uv=False)
         res["views"][str(V)] = {
             "iterations": r.iterations, "status": r.status, "seconds": round(r.solve_seconds, 2),

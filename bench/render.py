@@ -31,7 +31,7 @@ Fields (times are the best of several runs, seconds):
                          increments alone, ~1 MB, are too small for a stable ratio) and
                          ``growth_mb_128_to_2048`` the difference of the increments.
     jax_samples_per_s, jax_backward_over_forward
-                         the same for ``dvr.reference.render_rays`` (jitted, warmed up; the
+                         the same for ``dvr.verify.reference.render_rays`` (jitted, warmed up; the
                          same sample count, although its scan runs ``max_steps`` iterations
                          for every ray); ``jax_image`` says which image size it used (128×128
                          if 256×256 takes too long).
@@ -61,8 +61,8 @@ MID_SAMPLES = 512
 def _setup(size: int, mid_samples: int):
     import numpy as np
 
-    from dvr.camera import intersect_box
-    from dvr.scene import load_scene
+    from dvr.io import load_scene
+    from dvr.model import intersect_box
 
     sc = load_scene(SCENE)
     cam = sc.cameras[0].with_size(size, size)
@@ -82,23 +82,26 @@ class _DrJit:
     """Dr.Jit arrays and passes for one setup."""
 
     def __init__(self, s, cam=None):
+        import drjit as dr
         import numpy as np
 
-        import drjit as dr
-        from dvr.render import Rays, make_settings, render_rays, types
+        from dvr.march import types
+        from dvr.model import Rays
+        from dvr.render import render_rays
 
-        self.dr, self.render_rays = dr, render_rays
         vol, tf, sc = s["volume"], s["tf"], s["scene"]
+        self.dr, self.vol = dr, vol
+        self.render_rays = lambda grid, em, ab, rays, st: render_rays(vol, em, ab, rays, st)
         self.m = m = types()
         self.rays = Rays.from_cameras([cam or s["cam"]], vol)
-        self.st = make_settings(vol, tf.knots, s["step"], sc.background, None)
-        self.grid = m.Float(vol.normalized().ravel())
+        self.st = sc.settings.with_(step=s["step"], jitter_seed=None, early_termination=None)
+        self.grid = None
         self.em_np = tf.emission.ravel().astype(np.float32)
         self.ab_np = tf.absorption.astype(np.float32)
         self.em, self.ab = m.Float(self.em_np), m.Float(self.ab_np)
         with dr.suspend_grad():  # the target: the image of a dimmer, more transparent TF
-            t = render_rays(self.grid, m.Float(0.8 * self.em_np), m.Float(0.7 * self.ab_np),
-                            self.rays, self.st)
+            t = self.render_rays(None, m.Float(0.8 * self.em_np), m.Float(0.7 * self.ab_np),
+                                 self.rays, self.st)
         dr.eval(t)
         self.target = t
 
@@ -168,10 +171,11 @@ def _child(argv) -> dict:
     s = _setup(args.size, args.mid)
     if args.what == "first":
         import drjit as dr
+
         from dvr.render import render
 
         t0 = time.perf_counter()
-        render(s["volume"], s["tf"], s["cam"], step=s["step"], background=s["scene"].background)
+        render(s["volume"], s["tf"], s["cam"], s["scene"].settings, step=s["step"])
         dr.sync_thread()
         return {"first_call_s": time.perf_counter() - t0}
     if args.what in ("mem", "mem-warm"):
@@ -193,7 +197,7 @@ def _child(argv) -> dict:
         import jax
         import jax.numpy as jnp
 
-        from dvr import reference as ref
+        from dvr.verify import reference as ref
 
         vol, tf, cam = s["volume"], s["tf"], s["cam"]
         o, d = cam.rays()
@@ -202,7 +206,7 @@ def _child(argv) -> dict:
         em, ab = jnp.asarray(tf.emission, jnp.float32), jnp.asarray(tf.absorption, jnp.float32)
         max_steps = int(np.ceil(s["L"].max() / s["step_world"])) + 2
         kw = dict(spacing=vol.spacing, origin=vol.origin, step_length=s["step_world"],
-                  background=s["scene"].background, max_steps=max_steps)
+                  background=s["scene"].settings.background, max_steps=max_steps)
 
         def img(grid, em, ab, o, d):
             return ref.render_rays(grid, em, ab, o, d, **kw)
@@ -265,9 +269,8 @@ def main(argv=None) -> int:
                               "Dr.Jit's disk cache ~/.drjit (existed before: first_call_cache) "
                               "can make it faster")
 
-    import numpy as np
-
     import drjit as dr
+    import numpy as np
 
     s = _setup(size, MID_SAMPLES)
     out.update(step_fraction=s["step"], step_world_mm=s["step_world"],

@@ -1,13 +1,19 @@
 """fit: recover emission q(s) and absorption κ(s) of a transfer function from images.
 
-- :class:`fit.problem.FitProblem` — volume, cameras, targets (EXR files or rendered from
-  a known TF), softplus-parametrised unknowns, residuals, sampled-value histogram;
-- :func:`fit.solve.fit` — LM / GN / BFGS (optimistix) on the Dr.Jit renderer, the
-  DiffDVR Adam baseline, LM on the pure-JAX reference; checkpoints, Ctrl-C, resume;
-- :func:`fit.report.write_report` — ``transfer.toml``, ``metrics.json`` and plots;
-- :mod:`fit.cli` — ``dvr fit SCENE --out RUN_DIR``.
+Modules, one idea each (``docs/fitting.md``):
 
-See ``docs/fitting.md``. Names are imported lazily (``import fit`` loads nothing heavy).
+- ``problem.py`` — :class:`FitProblem`: volume, cameras, targets, scales, residuals;
+  ``targets.py`` reading and checking target images; ``sampling.py`` where rays sample s;
+- ``params.py`` — the softplus map and the prior (NumPy and JAX from one formula);
+- ``model.py`` — the image term on Dr.Jit: residuals, Jacobian, normal equations;
+- ``objectives.py`` — what each solver minimises, as JAX functions;
+- ``runners.py`` — one runner per solver family (optimistix, Adam);
+- ``driver.py`` — :func:`fit`: the loop, checkpoints (``checkpoint.py``), Ctrl-C
+  (``interrupts.py``), budgets;
+- ``metrics.py``, ``report.py`` — PSNR/SSIM/TF errors and the run folder;
+- ``cli.py`` — ``dvr fit SCENE --out RUN_DIR``.
+
+Names are imported lazily (``import fit`` loads nothing heavy).
 """
 
 from __future__ import annotations
@@ -15,9 +21,10 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
-    "FitProblem": "fit.problem", "load_targets": "fit.problem",
-    "sample_histogram": "fit.problem",
-    "fit": "fit.solve", "FitResult": "fit.solve", "SOLVERS": "fit.solve",
+    "FitProblem": "fit.problem", "load_targets": "fit.targets",
+    "sample_histogram": "fit.sampling", "Parametrisation": "fit.params",
+    "fit": "fit.driver", "FitResult": "fit.driver", "SOLVERS": "fit.runners",
+    "DrjitModel": "fit.model",
     "write_report": "fit.report", "evaluate": "fit.report",
     "psnr": "fit.metrics", "ssim": "fit.metrics", "tf_error": "fit.metrics",
     "save_checkpoint": "fit.checkpoint", "load_checkpoint": "fit.checkpoint",

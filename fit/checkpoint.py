@@ -12,6 +12,7 @@ A reader never sees a half-written file (``dvr.io.atomic_path``).
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -64,7 +65,7 @@ def load_checkpoint(path) -> tuple[dict, dict]:
     try:
         with np.load(p, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except Exception as e:  # noqa: BLE001 - any unreadable file
+    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as e:  # not an .npz
         raise bad("load_checkpoint", "path", str(path), f"a readable .npz checkpoint ({e})") from e
     if "meta" not in arrays:
         raise bad("load_checkpoint", "path", str(path), "a fit checkpoint (it has no 'meta' entry)")

@@ -28,7 +28,7 @@ _F = "dvr fit"
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the ``dvr fit`` arguments to ``parser`` and return it."""
-    from .solve import DEFAULTS, SOLVERS
+    from .runners import DEFAULTS, SOLVERS
 
     a = parser.add_argument
     a("scene", help="scene file (.toml)")
@@ -67,7 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 def build_problem(args):
     """The :class:`fit.problem.FitProblem` of parsed arguments (validates every input,
     targets included, before any fitting work)."""
-    from dvr.scene import load_scene
+    from dvr.io import load_scene
 
     from .problem import FitProblem
 
@@ -96,8 +96,8 @@ def build_problem(args):
 
 def run(args, callback=None) -> int:
     """Run ``dvr fit`` for parsed ``args``; 0 when done, 130 when interrupted."""
+    from .driver import fit
     from .report import write_report
-    from .solve import fit
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():

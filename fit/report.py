@@ -23,7 +23,14 @@ from pathlib import Path
 
 import numpy as np
 
-from dvr.io import atomic_write_bytes, auto_exposure, tonemap, write_exr, write_png
+from dvr.io import (
+    atomic_write_bytes,
+    auto_exposure,
+    save_transfer,
+    tonemap,
+    write_exr,
+    write_png,
+)
 
 from .metrics import psnr, ssim, tf_error
 
@@ -56,7 +63,7 @@ def _image_metrics(img, target):
 
 
 def evaluate(result) -> dict:
-    """Metrics of a :class:`fit.solve.FitResult` (renders the best TF once per view set).
+    """Metrics of a :class:`fit.driver.FitResult` (renders the best TF once per view set).
 
     Returns the metrics dict and keeps the rendered images in ``result.images``."""
     p = result.problem
@@ -200,7 +207,7 @@ def write_report(run_dir, result, *, images: bool = True, extra: dict | None = N
     if extra:
         m.update(extra)
     p = result.problem
-    result.tf.save(d / "transfer.toml")
+    save_transfer(d / "transfer.toml", result.tf)
     atomic_write_bytes(d / "metrics.json", (json.dumps(m, indent=1) + "\n").encode())
     title = f"{result.solver}: {result.iterations} iterations, status {result.status}"
     if m.get("tf_error"):

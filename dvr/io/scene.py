@@ -1,0 +1,491 @@
+"""Scene files: a volume, a transfer function, cameras and render settings in TOML.
+
+A scene file has the tables below; every key is optional unless marked *required*, and
+any key not listed here is an error (``ValueError`` naming the table, the key and the
+valid keys). Lengths are world units (the unit of the voxel spacing: millimetres for the
+shipped CT scans), angles are degrees, vectors are ``[x, y, z]``. Relative paths are
+relative to the directory of the scene file.
+
+``[volume]`` — *required*; exactly one of ``path`` and ``analytic``:
+
+=================  ===========================================================  ==========
+key                meaning (unit)                                               default
+=================  ===========================================================  ==========
+``path``           volume file (``.nrrd``/``.nhdr``/``.npy``/``.vol``), read    —
+                   with ``Volume.load``; a missing file is ``FileNotFoundError``
+``analytic``       name of a generated field: ``"gaussian_blobs"`` or           —
+                   ``"sphere"`` (formulas below)
+``shape``          analytic only: voxels per axis ``[nx, ny, nz]``              [32, 32, 32]
+``blobs``          ``gaussian_blobs`` only: rows ``[cx, cy, cz, sigma, amp]``   see below
+``radius``         ``sphere`` only: ball radius (normalized coordinates)        0.6
+``softness``       ``sphere`` only: edge width (normalized coordinates)         0.08
+``range``          ``[lo, hi]`` raw values mapped to s = 0 and s = 1            data min..max
+``spacing``        voxel size ``[sx, sy, sz]`` (world units), overrides file    file, else 1
+``origin``         low corner of the box ``[ox, oy, oz]`` (world units)         file, else 0
+``flip``           axes to reverse, a list of ``"x"``, ``"y"``, ``"z"`` (e.g.    []
+                   ``["x", "z"]`` turns a scan stored head-down upright: a
+                   180° rotation about y; one axis alone mirrors the volume)
+=================  ===========================================================  ==========
+
+Analytic fields (``gaussian_blobs``, ``sphere``) are defined in :mod:`dvr.analytic`.
+
+``[transfer]`` — optional (a scene without one can only be rendered with a transfer
+function given separately); the table of :meth:`TransferFunction.from_dict`: either knot
+lists ``absorption = [κ_0, …, κ_{R−1}]`` (per world unit, ≥ 0, R ≥ 2) and
+``emission = [[r, g, b], …]`` (R rows, radiance per world unit, ≥ 0), or control points
+``points = [s_0, …]`` (increasing in [0, 1]) with ``absorption``/``emission`` values at
+them and ``knots`` (default 64) uniform knots to bake them to.
+
+``[render]`` — optional (the :class:`dvr.RenderSettings` of the scene and the image size):
+
+=======================  =====================================================  ==========
+key                      meaning (unit)                                         default
+=======================  =====================================================  ==========
+``width``, ``height``    image size (pixels, integers >= 1)                     256, 256
+``step``                 step length as a fraction of the smallest spacing      0.5
+``background``           RGB radiance behind the volume (>= 0)                  [0, 0, 0]
+``jitter_seed``          integer seed of per-ray jitter offsets; absent: none   none
+``early_termination``    stop a ray when T < ε, ε in [0, 1); absent: off        off
+=======================  =====================================================  ==========
+
+``[[camera]]`` — repeatable (an array of tables), one view each:
+
+=================  ===========================================================  ==========
+key                meaning (unit)                                               default
+=================  ===========================================================  ==========
+``eye``            *required*: camera position (world units)                    —
+``target``         point looked at (world units)                                box centre
+``up``             up direction                                                 [0, 0, 1]
+``projection``     ``"pinhole"`` or ``"orthographic"``                          pinhole
+``fov``            pinhole only: vertical field of view (degrees, 0..180)       30
+``height``         orthographic only: vertical view extent (world units)        box diagonal
+=================  ===========================================================  ==========
+
+``[views]`` — optional generated views, appended after the ``[[camera]]`` ones
+(``docs/theory.md`` section 4):
+
+===================  =========================================================  ==========
+key                  meaning (unit)                                             default
+===================  =========================================================  ==========
+``kind``             ``"orbit"`` or ``"fibonacci"``                             orbit
+``count``            number of views (integer >= 1)                             8
+``distance``         eye distance from the target, in box diagonals             2.0
+``distance_world``   eye distance in world units (instead of ``distance``)      —
+``target``           point looked at (world units)                              box centre
+``elevation``        orbit only: elevation above the x-y plane (degrees)        20
+``azimuth``          orbit only: azimuth of the first view (degrees)            0
+``projection``       ``"pinhole"`` or ``"orthographic"``                        pinhole
+``fov``              pinhole only: vertical field of view (degrees)             30
+``height``           orthographic only: vertical view extent (world units)      box diagonal
+===================  =========================================================  ==========
+
+A scene needs at least one view (``[[camera]]`` or ``[views]``). Top-level keys other
+than these tables and ``description`` (a free-text string) are errors.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..analytic import ANALYTIC_FIELDS, analytic_field
+from ..errors import bad
+from ..model import (
+    Camera,
+    RenderSettings,
+    TransferFunction,
+    Volume,
+    fibonacci_sphere,
+    orbit,
+)
+from ..render import render
+from .transfers import read_toml
+from .volumes import load_volume
+
+__all__ = ["Scene", "load_scene", "read_scene_doc", "scene_from_dict", "save_scene"]
+
+_TOP_KEYS = ("description", "volume", "transfer", "render", "camera", "views")
+_VOLUME_KEYS = ("path", "analytic", "shape", "blobs", "radius", "softness", "range",
+                "spacing", "origin", "flip")
+_ANALYTIC_KEYS = {k: ("shape",) + v for k, v in ANALYTIC_FIELDS.items()}
+_RENDER_KEYS = ("width", "height", "step", "background", "jitter_seed", "early_termination")
+_CAMERA_KEYS = ("eye", "target", "up", "projection", "fov", "height")
+_VIEWS_KEYS = ("kind", "count", "distance", "distance_world", "target", "elevation",
+               "azimuth", "projection", "fov", "height")
+
+_F = "scene_from_dict"
+
+
+# ---------------------------------------------------------------------------------------
+# the scene
+# ---------------------------------------------------------------------------------------
+@dataclass
+class Scene:
+    """A loaded scene (see the module docstring for the file format).
+
+    Attributes:
+        volume: the scalar volume.
+        transfer: the scene's transfer function, or None when the file has none.
+        cameras: the views, explicit ``[[camera]]`` ones first, then the generated ones;
+            each has ``width × height`` pixels.
+        width, height: image size in pixels.
+        settings: the :class:`dvr.RenderSettings` of ``[render]`` (step, background,
+            jitter seed, early termination).
+        path: the scene file, or None for a scene built from a dict.
+        doc: the (validated) document the scene was built from.
+        base_dir: directory that relative paths in ``doc`` are relative to.
+    """
+
+    volume: Volume
+    transfer: TransferFunction | None
+    cameras: list
+    width: int = 256
+    height: int = 256
+    settings: RenderSettings = field(default_factory=RenderSettings)
+    path: Path | None = None
+    doc: dict = field(default_factory=dict, repr=False)
+    base_dir: Path | None = field(default=None, repr=False)
+
+    def _tf(self, func, transfer):
+        tf = self.transfer if transfer is None else transfer
+        if tf is None:
+            raise bad(func, "transfer", None,
+                      "a TransferFunction (this scene has no [transfer] table)")
+        return tf
+
+    def render(self, transfer: TransferFunction | None = None, cameras=None) -> list:
+        """Render every view (or ``cameras``) with ``transfer`` (default: the scene's).
+
+        Returns a list of float32 ``(H, W, 4)`` RGBA images (``dvr.render``)."""
+        cams = self.cameras if cameras is None else list(cameras)
+        return render(self.volume, self._tf("Scene.render", transfer), cams, self.settings)
+
+    def render_view(self, index: int, transfer: TransferFunction | None = None) -> np.ndarray:
+        """Render view ``index`` alone, exactly as it comes out of :meth:`render` (with
+        jitter, the offsets of its rays are its slice of the offsets of all views)."""
+        tf = self._tf("Scene.render_view", transfer)
+        n = len(self.cameras)
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not -n <= index < n:
+            raise bad("Scene.render_view", "index", index, f"a view index in [0, {n})")
+        return render(self.volume, tf, self.cameras, self.settings, only=[int(index) % n])[0]
+
+    def to_dict(self, base_dir=None) -> dict:
+        """A scene document for this scene with every view as an explicit ``[[camera]]``.
+
+        The volume path is written relative to ``base_dir`` when given (e.g. the directory
+        the document will be saved in), else absolute. The transfer table is this scene's
+        (possibly edited) transfer function."""
+        src = self.doc.get("volume", {})
+        vol: dict = {}
+        if "path" in src:
+            p = Path(src["path"])
+            if not p.is_absolute() and self.base_dir is not None:
+                p = Path(self.base_dir) / p
+            p = p.resolve()
+            vol["path"] = os.path.relpath(p, Path(base_dir).resolve()) if base_dir is not None else str(p)
+        for k in _VOLUME_KEYS:
+            if k in src and k not in ("path", "range", "spacing", "origin"):
+                vol[k] = src[k]
+        vol["range"] = [float(v) for v in self.volume.value_range]
+        vol["spacing"] = [float(v) for v in self.volume.spacing]
+        vol["origin"] = [float(v) for v in self.volume.origin]
+        doc: dict = {}
+        if "description" in self.doc:
+            doc["description"] = self.doc["description"]
+        doc["volume"] = vol
+        if self.transfer is not None:
+            doc["transfer"] = self.transfer.to_dict()
+        st = self.settings
+        rend = {"width": int(self.width), "height": int(self.height), "step": st.step,
+                "background": list(st.background)}
+        if st.jitter_seed is not None:
+            rend["jitter_seed"] = st.jitter_seed
+        if st.early_termination is not None:
+            rend["early_termination"] = st.early_termination
+        doc["render"] = rend
+        cams = []
+        for c in self.cameras:
+            t = {"eye": list(c.eye), "target": list(c.target), "up": list(c.up),
+                 "projection": c.projection}
+            if c.projection == "pinhole":
+                t["fov"] = float(c.fov)
+            else:
+                t["height"] = float(c.height)
+            cams.append(t)
+        doc["camera"] = cams
+        return doc
+
+    def with_transfer(self, transfer: TransferFunction | None) -> "Scene":
+        return replace(self, transfer=transfer)
+
+
+# ---------------------------------------------------------------------------------------
+# reading
+# ---------------------------------------------------------------------------------------
+def read_scene_doc(path) -> dict:
+    """Parse a scene file's TOML (no validation): ``FileNotFoundError`` if it is missing,
+    ``ValueError`` if it is not valid TOML."""
+    return read_toml("load_scene", path)
+
+
+def load_scene(path) -> Scene:
+    """Read and validate a scene file (format: the module docstring)."""
+    p = Path(path)
+    doc = read_scene_doc(p)
+    scene = scene_from_dict(doc, p.resolve().parent)
+    scene.path = p
+    return scene
+
+
+def _check_keys(table, where: str, valid) -> None:
+    if not isinstance(table, dict):
+        raise bad(_F, where, table, "a TOML table")
+    for key in table:
+        if key not in valid:
+            raise bad(_F, f"{where}.{key}", key, f"a key of {where} among {sorted(valid)} (unknown key)")
+
+
+def _number(where, v, *, lo=None, hi=None, lo_open=False, hi_open=False, what="a number"):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise bad(_F, where, v, what)
+    if lo is not None and (v < lo or (lo_open and v == lo)):
+        raise bad(_F, where, v, what)
+    if hi is not None and (v > hi or (hi_open and v == hi)):
+        raise bad(_F, where, v, what)
+    return float(v)
+
+
+def _integer(where, v, lo, what):
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        raise bad(_F, where, v, what)
+    return int(v)
+
+
+def _vec(where, v, n=3, what="three numbers [x, y, z]", positive=False, nonneg=False):
+    ok = isinstance(v, (list, tuple)) and len(v) == n and all(
+        not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for x in v)
+    if ok and positive:
+        ok = all(x > 0 for x in v)
+    if ok and nonneg:
+        ok = all(x >= 0 for x in v)
+    if not ok:
+        raise bad(_F, where, v, what)
+    return tuple(float(x) for x in v)
+
+
+def _volume(t: dict, base_dir: Path) -> Volume:
+    vol = _volume_unflipped(t, base_dir)
+    flip = t.get("flip", [])
+    if not (isinstance(flip, list) and all(a in ("x", "y", "z") for a in flip)
+            and len(set(flip)) == len(flip)):
+        raise bad(_F, "[volume].flip", flip, 'a list of distinct axes among "x", "y", "z"')
+    if flip:
+        axes = tuple({"x": 2, "y": 1, "z": 0}[a] for a in flip)  # data is [z, y, x]
+        vol = vol.with_data(np.flip(vol.data, axis=axes))
+    return vol
+
+
+def _volume_unflipped(t: dict, base_dir: Path) -> Volume:
+    w = "[volume]"
+    _check_keys(t, w, _VOLUME_KEYS)
+    if ("path" in t) == ("analytic" in t):
+        raise bad(_F, w, sorted(t), "a [volume] table with exactly one of 'path' and 'analytic'")
+    vr = None
+    if "range" in t:
+        vr = _vec(f"{w}.range", t["range"], 2, "[lo, hi] with hi > lo")
+        if not vr[1] > vr[0]:
+            raise bad(_F, f"{w}.range", t["range"], "[lo, hi] with hi > lo")
+    sp = _vec(f"{w}.spacing", t["spacing"], what="three positive numbers [sx, sy, sz]",
+              positive=True) if "spacing" in t else None
+    org = _vec(f"{w}.origin", t["origin"]) if "origin" in t else None
+    if "path" in t:
+        for k in ("shape", "blobs", "radius", "softness"):
+            if k in t:
+                raise bad(_F, f"{w}.{k}", t[k], "no such key with 'path' (only for 'analytic' volumes)")
+        if not isinstance(t["path"], str) or not t["path"]:
+            raise bad(_F, f"{w}.path", t["path"], "a file path string")
+        p = Path(t["path"])
+        if not p.is_absolute():
+            p = base_dir / p
+        if not p.is_file():
+            raise bad(_F, f"{w}.path", t["path"],
+                      f"an existing volume file (relative paths are relative to the scene "
+                      f"file's folder; this one is {p})", FileNotFoundError)
+        return load_volume(p, value_range=vr, spacing=sp, origin=org)
+    kind = t["analytic"]
+    if kind not in _ANALYTIC_KEYS:
+        raise bad(_F, f"{w}.analytic", kind, f"one of {sorted(_ANALYTIC_KEYS)}")
+    for k in ("shape", "blobs", "radius", "softness"):
+        if k in t and k not in _ANALYTIC_KEYS[kind]:
+            raise bad(_F, f"{w}.{k}", t[k], f"a key of analytic = {kind!r} among "
+                                            f"{sorted(_ANALYTIC_KEYS[kind])}")
+    shape = t.get("shape", [32, 32, 32])
+    if not (isinstance(shape, list) and len(shape) == 3 and all(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in shape)):
+        raise bad(_F, f"{w}.shape", shape, "three integers >= 1 [nx, ny, nz]")
+    kw = {}
+    if "blobs" in t:
+        b = t["blobs"]
+        if not (isinstance(b, list) and b and all(isinstance(r, list) for r in b)):
+            raise bad(_F, f"{w}.blobs", b, "a non-empty list of rows [cx, cy, cz, sigma, amplitude]")
+        rows = [_vec(f"{w}.blobs[{i}]", r, 5, "a row [cx, cy, cz, sigma > 0, amplitude]")
+                for i, r in enumerate(b)]
+        for i, r in enumerate(rows):
+            if r[3] <= 0:
+                raise bad(_F, f"{w}.blobs[{i}]", b[i], "a row [cx, cy, cz, sigma > 0, amplitude]")
+        kw["blobs"] = rows
+    if "radius" in t:
+        kw["radius"] = _number(f"{w}.radius", t["radius"], lo=0, lo_open=True, what="a radius > 0")
+    if "softness" in t:
+        kw["softness"] = _number(f"{w}.softness", t["softness"], lo=0, lo_open=True,
+                                 what="an edge width > 0")
+    data = analytic_field(kind, shape, **kw)
+    return Volume(data, sp if sp is not None else (1.0, 1.0, 1.0),
+                  org if org is not None else (0.0, 0.0, 0.0), vr, name=kind)
+
+
+def _projection(t: dict, where: str, volume: Volume) -> dict:
+    proj = t.get("projection", "pinhole")
+    if proj not in ("pinhole", "orthographic"):
+        raise bad(_F, f"{where}.projection", proj, "'pinhole' or 'orthographic'")
+    if proj == "pinhole":
+        if "height" in t:
+            raise bad(_F, f"{where}.height", t["height"],
+                      "no 'height' for a pinhole view (use 'fov', or projection = 'orthographic')")
+        fov = _number(f"{where}.fov", t.get("fov", 30.0), lo=0, hi=180, lo_open=True, hi_open=True,
+                      what="a vertical field of view in degrees, 0 < fov < 180")
+        return {"projection": proj, "fov": fov}
+    if "fov" in t:
+        raise bad(_F, f"{where}.fov", t["fov"],
+                  "no 'fov' for an orthographic view (use 'height', the view extent)")
+    h = _number(f"{where}.height", t.get("height", volume.diagonal), lo=0, lo_open=True,
+                what="a view height > 0 in world units")
+    return {"projection": proj, "height": h}
+
+
+def _camera(t: dict, where: str, volume: Volume, W: int, H: int) -> Camera:
+    _check_keys(t, where, _CAMERA_KEYS)
+    if "eye" not in t:
+        raise bad(_F, where, sorted(t), "a camera table with an 'eye' key")
+    eye = _vec(f"{where}.eye", t["eye"])
+    tgt = _vec(f"{where}.target", t["target"]) if "target" in t else tuple(volume.center)
+    up = _vec(f"{where}.up", t.get("up", [0.0, 0.0, 1.0]))
+    try:
+        return Camera(eye, tgt, up, width=W, height_px=H, **_projection(t, where, volume))
+    except ValueError as e:
+        raise ValueError(f"{_F}(): {where}: {e}") from None
+
+
+def _views(t: dict, volume: Volume, W: int, H: int) -> list:
+    w = "[views]"
+    _check_keys(t, w, _VIEWS_KEYS)
+    kind = t.get("kind", "orbit")
+    if kind not in ("orbit", "fibonacci"):
+        raise bad(_F, f"{w}.kind", kind, "'orbit' or 'fibonacci'")
+    if kind == "fibonacci":
+        for k in ("elevation", "azimuth"):
+            if k in t:
+                raise bad(_F, f"{w}.{k}", t[k], "no such key for kind = 'fibonacci' (orbit only)")
+    n = _integer(f"{w}.count", t.get("count", 8), 1, "an integer number of views >= 1")
+    if "distance" in t and "distance_world" in t:
+        raise bad(_F, f"{w}.distance_world", t["distance_world"],
+                  "only one of 'distance' (box diagonals) and 'distance_world' (world units)")
+    if "distance_world" in t:
+        d = _number(f"{w}.distance_world", t["distance_world"], lo=0, lo_open=True,
+                    what="a distance > 0 in world units")
+    else:
+        d = _number(f"{w}.distance", t.get("distance", 2.0), lo=0, lo_open=True,
+                    what="a distance > 0 in box diagonals") * volume.diagonal
+    tgt = _vec(f"{w}.target", t["target"]) if "target" in t else tuple(volume.center)
+    kw = dict(width=W, height_px=H, **_projection(t, w, volume))
+    if kind == "orbit":
+        el = _number(f"{w}.elevation", t.get("elevation", 20.0), lo=-90, hi=90, lo_open=True,
+                     hi_open=True, what="an elevation in degrees, -90 < elevation < 90")
+        az = _number(f"{w}.azimuth", t.get("azimuth", 0.0), what="an azimuth in degrees")
+        return orbit(n, tgt, d, elevation=el, azimuth=az, **kw)
+    return fibonacci_sphere(n, tgt, d, **kw)
+
+
+def scene_from_dict(doc: dict, base_dir=".") -> Scene:
+    """Validate a scene document (the parsed TOML) and build the :class:`Scene`.
+
+    ``base_dir``: the directory relative volume paths are resolved against."""
+    base = Path(base_dir)
+    _check_keys(doc, "scene", _TOP_KEYS)
+    if "description" in doc and not isinstance(doc["description"], str):
+        raise bad(_F, "scene.description", doc["description"], "a string")
+    if "volume" not in doc:
+        raise bad(_F, "scene", sorted(doc), "a scene with a [volume] table")
+    volume = _volume(doc["volume"], base)
+
+    tf = None
+    if "transfer" in doc:
+        if not isinstance(doc["transfer"], dict):
+            raise bad(_F, "[transfer]", doc["transfer"], "a TOML table")
+        tf = TransferFunction.from_dict(doc["transfer"])
+
+    r = doc.get("render", {})
+    _check_keys(r, "[render]", _RENDER_KEYS)
+    W = _integer("[render].width", r.get("width", 256), 1, "an image width in pixels >= 1")
+    H = _integer("[render].height", r.get("height", 256), 1, "an image height in pixels >= 1")
+    step = _number("[render].step", r.get("step", 0.5), lo=0, lo_open=True,
+                   what="a step > 0 (fraction of the smallest voxel spacing)")
+    bg = _vec("[render].background", r.get("background", [0.0, 0.0, 0.0]),
+              what="three RGB values >= 0", nonneg=True)
+    seed = None
+    if "jitter_seed" in r:
+        seed = _integer("[render].jitter_seed", r["jitter_seed"], 0, "an integer seed >= 0")
+    ert = None
+    if "early_termination" in r:
+        ert = _number("[render].early_termination", r["early_termination"], lo=0, hi=1,
+                      hi_open=True, what="a transmittance threshold in [0, 1)")
+
+    cams = []
+    ctabs = doc.get("camera", [])
+    if isinstance(ctabs, dict):
+        ctabs = [ctabs]
+    if not isinstance(ctabs, list):
+        raise bad(_F, "[[camera]]", ctabs, "an array of camera tables")
+    for i, t in enumerate(ctabs):
+        cams.append(_camera(t, f"[[camera]][{i}]", volume, W, H))
+    if "views" in doc:
+        cams += _views(doc["views"], volume, W, H)
+    if not cams:
+        raise bad(_F, "scene", sorted(doc), "at least one view: a [[camera]] table or a [views] table")
+    settings = RenderSettings(step=step, background=bg, jitter_seed=seed, early_termination=ert)
+    return Scene(volume, tf, cams, W, H, settings, None, doc, base)
+
+
+# ---------------------------------------------------------------------------------------
+# writing
+# ---------------------------------------------------------------------------------------
+def save_scene(scene, path) -> None:
+    """Write a scene document (a dict, or a :class:`Scene` via ``to_dict`` with paths
+    relative to the target directory) to ``path`` as TOML, atomically.
+
+    A dict is checked for unknown keys (tables and their keys) before writing."""
+    import tomli_w
+
+    from .files import atomic_write_bytes
+
+    p = Path(path)
+    if isinstance(scene, Scene):
+        doc = scene.to_dict(base_dir=p.resolve().parent)
+    elif isinstance(scene, dict):
+        doc = scene
+        _check_keys(doc, "scene", _TOP_KEYS)
+        if "volume" in doc:
+            _check_keys(doc["volume"], "[volume]", _VOLUME_KEYS)
+        if "render" in doc:
+            _check_keys(doc["render"], "[render]", _RENDER_KEYS)
+        if "views" in doc:
+            _check_keys(doc["views"], "[views]", _VIEWS_KEYS)
+        for i, t in enumerate(doc.get("camera", [])):
+            _check_keys(t, f"[[camera]][{i}]", _CAMERA_KEYS)
+    else:
+        raise bad("save_scene", "scene", scene, "a Scene or a scene document (dict)", TypeError)
+    atomic_write_bytes(p, tomli_w.dumps(doc).encode("utf-8"))

@@ -1,0 +1,275 @@
+"""Volume files: NRRD (``.nrrd``/``.nhdr``), NumPy ``.npy`` and Mitsuba ``.vol``.
+
+Volumes are float32 arrays ``(nz, ny, nx)`` indexed ``[z, y, x]``; spacing and origin are
+tuples in x, y, z order and world units; ``origin`` is the low corner of the world box
+``[origin, origin + (nx, ny, nz)·spacing]`` (voxel centres at ``origin + (i + ½)·spacing``,
+``docs/theory.md`` section 2). :func:`load_volume` reads any of them into a
+:class:`dvr.Volume`.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import bad
+from ..model import Volume
+from .files import as_path, atomic_path, existing_file
+
+__all__ = ["VOLUME_SUFFIXES", "load_volume", "save_vol", "read_volume_file", "read_nrrd",
+           "read_npy", "write_vol", "read_vol"]
+
+VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".npy", ".vol")
+
+#: what the NRRD and NumPy readers raise on a file that is not what its suffix says
+_READ_ERRORS = (ValueError, TypeError, KeyError, IndexError, EOFError, OSError, zlib.error,
+                UnicodeDecodeError)
+
+
+# ---------------------------------------------------------------------------------------
+# volumes
+# ---------------------------------------------------------------------------------------
+def _volume_array(func: str, path, a) -> np.ndarray:
+    """Rank-3 float32 view of a loaded grid: a 4-D array with a length-1 axis in front or
+    at the end (a channel axis) is squeezed."""
+    a = np.asarray(a)
+    if a.dtype.kind not in "biuf":
+        raise bad(func, "path", str(path), f"a real numeric grid (the file holds dtype {a.dtype})")
+    if a.ndim == 4 and a.shape[-1] == 1:
+        a = a[..., 0]
+    elif a.ndim == 4 and a.shape[0] == 1:
+        a = a[0]
+    if a.ndim != 3:
+        raise bad(func, "path", str(path),
+                  f"a 3-D scalar grid (nz, ny, nx) (the file holds shape {a.shape})")
+    if a.size == 0:
+        raise bad(func, "path", str(path), f"a non-empty grid (the file holds shape {a.shape})")
+    with np.errstate(over="ignore", invalid="ignore"):
+        return np.ascontiguousarray(a, dtype=np.float32)
+
+
+def read_nrrd(path) -> tuple:
+    """Read a NRRD (``.nrrd``, or ``.nhdr`` with its detached data) volume.
+
+    Returns ``(data, spacing, origin)`` like :func:`read_volume_file`. The header lists axes
+    fastest first (x, y, z); pynrrd with ``index_order='C'`` reverses the *data* to
+    ``[z, y, x]`` but leaves the header as written, so row ``i`` of ``space directions``
+    (and entry ``i`` of ``spacings``) belongs to axis x, y, z for i = 0, 1, 2. Spacing is
+    the norm of each row (orientation, i.e. rotation or flips, is not kept), else
+    ``spacings``, else 1. NRRD's ``space origin`` is the *centre of the first sample*; the
+    returned origin is the box's low corner, ``space origin − ½·spacing`` per axis (0 when
+    the header has no origin). A length-1 non-spatial axis (first or last in the file's
+    order) is dropped.
+    """
+    import nrrd
+
+    f = "read_nrrd"
+    p = existing_file(f, path)
+    try:
+        data, header = nrrd.read(str(p), index_order="C")
+    except _READ_ERRORS + (nrrd.NRRDError,) as e:
+        raise bad(f, "path", str(path), f"a readable NRRD file (pynrrd said: {e})") from e
+    data = np.asarray(data)
+    nd = data.ndim
+    # per-axis spacing in the header's (Fortran, fastest-first) order; NaN = unknown
+    sp = np.full(nd, np.nan)
+    try:
+        if header.get("space directions") is not None:
+            dirs = np.asarray(header["space directions"], dtype=np.float64)
+            if dirs.ndim == 2 and dirs.shape[0] == nd:
+                sp = np.linalg.norm(dirs, axis=1)  # 'none' rows are NaN -> NaN
+        elif header.get("spacings") is not None:
+            s = np.asarray(header["spacings"], dtype=np.float64).ravel()
+            if s.shape == (nd,):
+                sp = np.abs(s)
+    except (TypeError, ValueError) as e:
+        raise bad(f, "path", str(path), f"a NRRD header with numeric spacing ({e})") from e
+    # drop a length-1 non-spatial axis: C axis 0 is Fortran axis nd-1 and vice versa
+    if nd == 4 and data.shape[-1] == 1:  # Fortran axis 0 (e.g. a 1-channel axis)
+        data, sp = data[..., 0], sp[1:]
+    elif nd == 4 and data.shape[0] == 1:
+        data, sp = data[0], sp[:3]
+    data = _volume_array(f, path, data)
+    sp = np.where(np.isfinite(sp) & (sp != 0), sp, 1.0) if sp.shape == (3,) else np.ones(3)
+    org = np.zeros(3)
+    so = header.get("space origin")
+    if so is not None:
+        try:
+            so = np.asarray(so, dtype=np.float64).ravel()
+        except (TypeError, ValueError) as e:
+            raise bad(f, "path", str(path), f"a NRRD header with a numeric space origin ({e})") from e
+        if so.shape == (3,) and np.all(np.isfinite(so)):
+            org = so - 0.5 * sp
+    return data, tuple(float(v) for v in sp), tuple(float(v) for v in org)
+
+
+def read_npy(path) -> tuple:
+    """Read a NumPy ``.npy`` grid ``(nz, ny, nx)`` (``allow_pickle=False``); spacing
+    ``(1, 1, 1)``, origin ``(0, 0, 0)``. Returns ``(data, spacing, origin)``."""
+    f = "read_npy"
+    p = existing_file(f, path)
+    try:
+        a = np.load(p, allow_pickle=False)
+    except _READ_ERRORS as e:
+        raise bad(f, "path", str(path), f"a readable .npy file (NumPy said: {e})") from e
+    if not isinstance(a, np.ndarray):  # e.g. an .npz archive renamed to .npy
+        raise bad(f, "path", str(path), "a .npy file holding one array")
+    return _volume_array(f, path, a), (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
+
+
+# Mitsuba .vol: b"VOL", uint8 version 3, int32 encoding (1 = float32), int32 xres, yres,
+# zres, channels, float32 bbox (xmin, ymin, zmin, xmax, ymax, zmax), then float32 data
+# indexed ((z·yres + y)·xres + x)·channels + c, all little endian.
+_VOL_HEADER = struct.Struct("<3sBiiiii6f")  # 48 bytes
+
+
+def _vec3(func: str, param: str, x) -> np.ndarray:
+    try:
+        v = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        v = None
+    if v is None or v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise bad(func, param, x, "three finite numbers (x, y, z)")
+    return v
+
+
+def write_vol(path, data, box_min=(0.0, 0.0, 0.0), box_max=(1.0, 1.0, 1.0)) -> None:
+    """Write a Mitsuba 3 grid volume file (``.vol``, version 3, float32), atomically.
+
+    ``data``: finite array ``(nz, ny, nx)`` or ``(nz, ny, nx, C)`` indexed ``[z, y, x(, c)]``,
+    stored as float32 (a C-order ``[z, y, x]`` array already has the file's layout, x
+    fastest). ``box_min``, ``box_max``: world box in x, y, z order, ``box_max > box_min``
+    (stored as float32; dvr reads spacing and origin from it). Mitsuba 3.9's
+    ``gridvolume`` ignores the stored box: its ``to_world`` alone places the grid (see
+    ``dvr.mitsuba``).
+    """
+    f = "write_vol"
+    try:
+        a = np.asarray(data)
+    except (TypeError, ValueError):
+        raise bad(f, "data", data, "a numeric array (nz, ny, nx) or (nz, ny, nx, C)") from None
+    if a.dtype.kind not in "biuf":
+        raise bad(f, "data", a, "a real numeric array (nz, ny, nx) or (nz, ny, nx, C)")
+    if a.ndim == 3:
+        a = a[..., None]
+    if a.ndim != 4:
+        raise bad(f, "data", a, "an array of shape (nz, ny, nx) or (nz, ny, nx, C)")
+    if a.size == 0:
+        raise bad(f, "data", a, "a non-empty array (every axis >= 1)")
+    with np.errstate(over="ignore", invalid="ignore"):
+        a = np.ascontiguousarray(a, dtype="<f4")
+    if not np.all(np.isfinite(a)):
+        n = int(a.size - np.count_nonzero(np.isfinite(a)))
+        raise bad(f, "data", np.asarray(data), f"finite float32 values (found {n} NaN/inf)")
+    lo, hi = _vec3(f, "box_min", box_min), _vec3(f, "box_max", box_max)
+    if not np.all(hi > lo):
+        raise bad(f, "box_max", box_max, f"greater than box_min {tuple(lo.tolist())} on every axis")
+    nz, ny, nx, c = a.shape
+    head = _VOL_HEADER.pack(b"VOL", 3, 1, nx, ny, nz, c, *lo.tolist(), *hi.tolist())
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(head)
+            fh.write(a.tobytes(order="C"))
+            fh.flush()
+
+
+def read_vol(path, squeeze: bool = True) -> tuple:
+    """Read a Mitsuba grid volume file (``.vol``, version 3, float32 encoding).
+
+    Returns ``(data, box_min, box_max)``: ``data`` float32 ``(nz, ny, nx, C)``, or
+    ``(nz, ny, nx)`` when C = 1 and ``squeeze``; ``box_min``, ``box_max`` float64 arrays
+    (x, y, z). A missing file raises ``FileNotFoundError``; a bad magic, version or
+    encoding, or a size that does not match the header (truncated or trailing bytes),
+    ``ValueError``.
+    """
+    f = "read_vol"
+    p = existing_file(f, path)
+    with open(p, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        raw = fh.read(_VOL_HEADER.size)
+        if len(raw) < _VOL_HEADER.size:
+            raise bad(f, "path", str(path), f"a .vol file with a {_VOL_HEADER.size}-byte header "
+                                            f"(the file has {size} bytes)")
+        magic, version, enc, nx, ny, nz, c, *box = _VOL_HEADER.unpack(raw)
+        if magic != b"VOL":
+            raise bad(f, "path", str(path), f"a file starting with b'VOL' (it starts with {magic!r})")
+        if version != 3:
+            raise bad(f, "path", str(path), f"a .vol file of version 3 (it has version {version})")
+        if enc != 1:
+            raise bad(f, "path", str(path), f"a .vol file with encoding 1 = float32 (it has {enc})")
+        if min(nx, ny, nz, c) < 1:
+            raise bad(f, "path", str(path), f"positive resolution and channel count "
+                                            f"(header says {nx}x{ny}x{nz}, {c} channels)")
+        n = nx * ny * nz * c
+        want = _VOL_HEADER.size + 4 * n
+        if size != want:
+            what = "truncated" if size < want else "has trailing bytes"
+            raise bad(f, "path", str(path),
+                      f"a .vol file of {want} bytes for {nx}x{ny}x{nz}x{c} float32 voxels "
+                      f"(it has {size}: {what})")
+        a = np.fromfile(fh, dtype="<f4", count=n)
+    if a.size != n:  # the file shrank while we read it
+        raise bad(f, "path", str(path), f"{n} float32 voxels (read {a.size})")
+    a = a.astype(np.float32).reshape(nz, ny, nx, c)
+    if squeeze and c == 1:
+        a = a[..., 0]
+    box = np.asarray(box, dtype=np.float64)
+    return a, box[:3].copy(), box[3:].copy()
+
+
+def read_volume_file(path) -> tuple:
+    """Read a scalar volume file, choosing the reader by suffix (case-insensitive).
+
+    Suffixes: ``.nrrd``/``.nhdr`` (:func:`read_nrrd`), ``.npy`` (:func:`read_npy`), ``.vol``
+    (Mitsuba grid, :func:`read_vol`; spacing ``(box_max − box_min)/(nx, ny, nz)``, origin
+    ``box_min``; one channel only).
+
+    Returns ``(data, spacing, origin)``: ``data`` float32 ``(nz, ny, nx)`` indexed
+    ``[z, y, x]`` (values not checked for NaN here: ``Volume`` does that), ``spacing``
+    ``(sx, sy, sz)`` and ``origin`` ``(ox, oy, oz)`` tuples of floats in world units, the
+    origin being the low corner of the world box. A 4-D grid whose first or last axis has
+    length 1 is squeezed to 3-D. Raises ``FileNotFoundError`` for a missing file and
+    ``ValueError`` for an unknown suffix or a corrupt file (the message names the file).
+    """
+    f = "read_volume_file"
+    p = as_path(f, path)
+    suffix = p.suffix.lower()
+    if suffix not in VOLUME_SUFFIXES:
+        raise bad(f, "path", str(path), "a file ending in " + ", ".join(VOLUME_SUFFIXES))
+    if not p.is_file():
+        raise bad(f, "path", str(path), "an existing volume file", FileNotFoundError)
+    if suffix in (".nrrd", ".nhdr"):
+        return read_nrrd(p)
+    if suffix == ".npy":
+        return read_npy(p)
+    data, lo, hi = read_vol(p, squeeze=False)
+    if data.shape[3] != 1:
+        raise bad(f, "path", str(path), f"a one-channel .vol grid (the file has {data.shape[3]} "
+                                        "channels; use read_vol)")
+    data = _volume_array(f, path, data[..., 0])
+    nz, ny, nx = data.shape
+    sp = (hi - lo) / np.array([nx, ny, nz], dtype=np.float64)
+    return data, tuple(float(v) for v in sp), tuple(float(v) for v in lo)
+
+
+def load_volume(path, *, value_range=None, spacing=None, origin=None) -> Volume:
+    """Load NRRD (``.nrrd``/``.nhdr``), NumPy ``.npy`` or Mitsuba ``.vol`` as a
+    :class:`dvr.Volume` named after the file.
+
+    Spacing and origin come from the file where it has them (NRRD ``space directions``
+    and ``space origin``; ``.vol`` bounding box) and can be overridden."""
+    p = Path(path)
+    if not p.is_file():
+        raise bad("load_volume", "path", str(path), "an existing volume file", FileNotFoundError)
+    data, sp, org = read_volume_file(p)
+    return Volume(data, spacing if spacing is not None else sp,
+                  origin if origin is not None else org, value_range, name=p.stem)
+
+
+def save_vol(path, volume: Volume) -> None:
+    """Write the volume's raw grid as a Mitsuba ``.vol`` file with its box."""
+    write_vol(path, volume.data, volume.box_min, volume.box_max)

@@ -1,0 +1,117 @@
+"""The Dr.Jit backend and the device copies of the model's arrays.
+
+``set_backend("llvm" | "cuda")`` picks ``drjit.llvm.ad`` (CPU) or ``drjit.cuda.ad`` (GPU);
+the default comes from ``DVR_BACKEND`` (else ``"llvm"``). :func:`types` gives the array
+types of the active backend in float32 or float64. :func:`device_grid` and
+:func:`device_rays` upload a volume's s grid and a batch of rays once per type set and
+keep the copies in the model objects' ``cache``; :func:`rgba_numpy` reads RGBA back.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from types import SimpleNamespace
+
+import drjit as dr  # (dvr/__init__.py has pointed Dr.Jit at a usable libLLVM by now)
+import numpy as np
+
+from ..errors import bad
+
+__all__ = ["set_backend", "backend", "types", "Ray", "device_rays", "device_grid",
+           "device_floats", "rgba_numpy"]
+
+_BACKEND = {"name": None, "module": None}
+_TYPES: dict = {}
+
+
+def set_backend(name: str | None = None):
+    """Choose the Dr.Jit backend: ``"llvm"`` (CPU) or ``"cuda"`` (GPU).
+
+    The default comes from ``DVR_BACKEND`` (else ``"llvm"``). Returns the array module
+    (``drjit.llvm.ad`` or ``drjit.cuda.ad``)."""
+    name = name or os.environ.get("DVR_BACKEND", "llvm")
+    if name not in ("llvm", "cuda"):
+        raise bad("set_backend", "name", name, "'llvm' (CPU) or 'cuda' (GPU)")
+    if name == "cuda" and not dr.has_backend(dr.JitBackend.CUDA):
+        raise bad("set_backend", "name", name, "'llvm': no CUDA device is available here")
+    if name == "llvm" and not dr.has_backend(dr.JitBackend.LLVM):
+        raise RuntimeError(
+            "set_backend(): Dr.Jit found no usable libLLVM (needs >= 16). Install libllvm19 "
+            "(apt-get install libllvm19) and/or set DRJIT_LIBLLVM_PATH to libLLVM.so.")
+    _BACKEND["name"] = name
+    _BACKEND["module"] = importlib.import_module(f"drjit.{name}.ad")
+    return _BACKEND["module"]
+
+
+def backend():
+    """The active Dr.Jit array module (``drjit.llvm.ad`` by default)."""
+    return _BACKEND["module"] or set_backend()
+
+
+def types(double: bool = False) -> SimpleNamespace:
+    """Float, Array3f, Array4f, UInt32, Bool of the active backend, float32 or float64."""
+    m = backend()
+    key = (_BACKEND["name"], bool(double))
+    if key not in _TYPES:
+        if double:
+            _TYPES[key] = SimpleNamespace(Float=m.Float64, Array3f=m.Array3f64,
+                                          Array4f=m.Array4f64, UInt32=m.UInt32, Bool=m.Bool,
+                                          double=True, name=key[0])
+        else:
+            _TYPES[key] = SimpleNamespace(Float=m.Float, Array3f=m.Array3f, Array4f=m.Array4f,
+                                          UInt32=m.UInt32, Bool=m.Bool, double=False,
+                                          name=key[0])
+    return _TYPES[key]
+
+
+def _dtype(m):
+    return np.float64 if m.double else np.float32
+
+
+class Ray:
+    """Per-ray inputs of the marcher (Dr.Jit arrays of one type set): origin ``o`` and
+    direction ``d`` (Array3f), ``t_start``, ``t_far`` and the jitter offset ``xi``
+    (Float)."""
+
+    def __init__(self, o, d, t_start, t_far, xi):
+        self.o, self.d, self.t_start, self.t_far, self.xi = o, d, t_start, t_far, xi
+
+
+def device_rays(rays, m) -> Ray:
+    """The :class:`dvr.model.Rays` as a :class:`Ray` of type set ``m`` (cached).
+
+    Rays restart at their entry point (computed in float64 here), so the marcher's t runs
+    over [0, L] and sample positions carry no rounding from the eye's distance:
+    ``t_start' = 0``, ``t_far' = L`` (a miss gets ``t_far' = −1 <= t_start'``)."""
+    key = ("rays", m.name, m.double)
+    if key not in rays.cache:
+        dt = _dtype(m)
+        entry = rays.entry_points
+        length = np.where(rays.t_far > rays.t_start, rays.t_far - rays.t_start, -1.0)
+        rays.cache[key] = Ray(m.Array3f(*(entry.T.astype(dt))),
+                              m.Array3f(*(rays.directions.T.astype(dt))),
+                              m.Float(np.zeros(rays.count, dt)), m.Float(length.astype(dt)),
+                              m.Float(rays.xi.astype(dt)))
+    return rays.cache[key]
+
+
+def device_grid(volume, m):
+    """The volume's s grid (``Volume.normalized``, flat, index ``(z·ny + y)·nx + x``) as a
+    Float of type set ``m`` (cached in ``volume.cache``; not differentiable)."""
+    key = ("grid", m.name, m.double)
+    if key not in volume.cache:
+        volume.cache[key] = m.Float(volume.normalized().ravel().astype(_dtype(m)))
+    return volume.cache[key]
+
+
+def device_floats(m, values):
+    """A NumPy array (any shape) as a flat Float of type set ``m``; Dr.Jit arrays pass."""
+    if isinstance(values, np.ndarray) or isinstance(values, (list, tuple)):
+        return m.Float(np.asarray(values, dtype=_dtype(m)).ravel())
+    return values
+
+
+def rgba_numpy(out) -> np.ndarray:
+    """RGBA per ray (an Array4f) as a NumPy array ``(N, 4)``."""
+    return np.stack([out.x.numpy(), out.y.numpy(), out.z.numpy(), out.w.numpy()], axis=1)

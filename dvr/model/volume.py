@@ -1,0 +1,134 @@
+"""The scalar grid: spacing, origin, value range and trilinear sampling.
+
+Conventions (``docs/theory.md`` section 2): ``data`` is indexed ``[z, y, x]`` with shape
+``(nz, ny, nx)``; ``spacing`` and ``origin`` are in x, y, z order and world units; the
+world box is ``[origin, origin + (nx, ny, nz)·spacing]``; voxel centres sit at
+``origin + (i + ½)·spacing``. Raw values map per voxel to
+``s = clamp((v − lo)/(hi − lo), 0, 1)`` before trilinear interpolation.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import bad, finite_array, positive_vec3
+
+
+@dataclass(frozen=True)
+class Volume:
+    """A scalar volume.
+
+    Attributes:
+        data: float32 array ``(nz, ny, nx)``, raw values (finite).
+        spacing: voxel size ``(sx, sy, sz)`` in world units, > 0.
+        origin: world position of the box's low corner ``(ox, oy, oz)``.
+        value_range: ``(lo, hi)`` mapped to s = 0 and s = 1; default the data's min..max
+            (a constant volume without a range maps every voxel to s = 0, with a warning).
+        name: a label (the file's stem), not compared.
+
+    Files: :func:`dvr.io.load_volume` reads NRRD, ``.npy`` and Mitsuba ``.vol``.
+    """
+
+    data: np.ndarray
+    spacing: tuple = (1.0, 1.0, 1.0)
+    origin: tuple = (0.0, 0.0, 0.0)
+    value_range: tuple | None = None
+    name: str = field(default="volume", compare=False)
+    #: device copies of the s grid made by the marcher (``dvr.march.device_grid``)
+    cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self):
+        f = "Volume"
+        d = finite_array(f, "data", self.data, ndim=3, dtype=np.float32)
+        if min(d.shape) < 1:
+            raise bad(f, "data", d, "every axis of length >= 1")
+        sp = positive_vec3(f, "spacing", self.spacing)
+        org = finite_array(f, "origin", self.origin, ndim=1)
+        if org.shape != (3,):
+            raise bad(f, "origin", self.origin, "three numbers (x, y, z)")
+        if self.value_range is None:
+            lo, hi = float(d.min()), float(d.max())
+            if hi <= lo:
+                warnings.warn(f"Volume({self.name!r}): the data is constant ({lo:g} everywhere) "
+                              "and no value_range was given, so every voxel maps to s = 0; "
+                              "pass value_range=(lo, hi) to place it elsewhere", stacklevel=3)
+                hi = lo + 1.0
+        else:
+            vr = finite_array(f, "value_range", self.value_range, ndim=1)
+            if vr.shape != (2,) or not vr[1] > vr[0]:
+                raise bad(f, "value_range", self.value_range, "(lo, hi) with hi > lo")
+            lo, hi = float(vr[0]), float(vr[1])
+        object.__setattr__(self, "data", np.ascontiguousarray(d))
+        object.__setattr__(self, "spacing", tuple(float(v) for v in sp))
+        object.__setattr__(self, "origin", tuple(float(v) for v in org))
+        object.__setattr__(self, "value_range", (lo, hi))
+
+    # -- geometry ---------------------------------------------------------------------
+    @property
+    def shape_xyz(self) -> tuple:
+        nz, ny, nx = self.data.shape
+        return (nx, ny, nz)
+
+    @property
+    def box_min(self) -> np.ndarray:
+        return np.asarray(self.origin, dtype=np.float64)
+
+    @property
+    def box_max(self) -> np.ndarray:
+        return self.box_min + np.asarray(self.shape_xyz) * np.asarray(self.spacing)
+
+    @property
+    def center(self) -> np.ndarray:
+        return 0.5 * (self.box_min + self.box_max)
+
+    @property
+    def diagonal(self) -> float:
+        return float(np.linalg.norm(self.box_max - self.box_min))
+
+    def step_length(self, step: float) -> float:
+        """World step length ``Δ = step · min(spacing)``."""
+        if not (np.isfinite(step) and step > 0):
+            raise bad("Volume.step_length", "step", step, "a finite fraction > 0 of the smallest voxel spacing")
+        return float(step) * min(self.spacing)
+
+    # -- values -----------------------------------------------------------------------
+    def normalized(self) -> np.ndarray:
+        """The s grid ``clamp((v − lo)/(hi − lo), 0, 1)``, float32 ``(nz, ny, nx)``."""
+        lo, hi = self.value_range
+        return np.clip((self.data.astype(np.float64) - lo) / (hi - lo), 0.0, 1.0).astype(np.float32)
+
+    def with_data(self, data) -> "Volume":
+        """Same geometry and value range, other raw values."""
+        return Volume(data, self.spacing, self.origin, self.value_range, self.name)
+
+    def histogram(self, bins: int = 64, weights=None) -> tuple[np.ndarray, np.ndarray]:
+        """Histogram of s over [0, 1]: ``(counts, edges)``."""
+        return np.histogram(self.normalized().ravel(), bins=bins, range=(0.0, 1.0), weights=weights)
+
+
+def sample_trilinear_np(grid: np.ndarray, volume: Volume, points: np.ndarray) -> np.ndarray:
+    """NumPy trilinear sampling of ``grid`` (``(nz, ny, nx)``) at world ``points`` (..., 3).
+
+    A slow, plain implementation of ``docs/theory.md`` section 2, for tests and tools.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    n = np.asarray(volume.shape_xyz)
+    u = (p - volume.box_min) / np.asarray(volume.spacing) - 0.5
+    u = np.clip(u, 0.0, n - 1)
+    i0 = np.minimum(np.floor(u), np.maximum(n - 2, 0)).astype(np.int64)
+    i1 = np.minimum(i0 + 1, n - 1)
+    f = u - i0
+    out = 0.0
+    for cz in (0, 1):
+        for cy in (0, 1):
+            for cx in (0, 1):
+                ix = i1[..., 0] if cx else i0[..., 0]
+                iy = i1[..., 1] if cy else i0[..., 1]
+                iz = i1[..., 2] if cz else i0[..., 2]
+                w = ((f[..., 0] if cx else 1 - f[..., 0]) * (f[..., 1] if cy else 1 - f[..., 1])
+                     * (f[..., 2] if cz else 1 - f[..., 2]))
+                out = out + w * grid[iz, iy, ix]
+    return out

@@ -1,0 +1,348 @@
+"""The fit loop: :func:`fit` runs a solver on a :class:`fit.problem.FitProblem`.
+
+Solvers (``fit.runners``): ``"lm"`` — optimistix ``LevenbergMarquardt`` on the Dr.Jit
+renderer (Jacobian path ``jacobian=``: ``"compressed"`` normal equations, default;
+``"full"`` residuals; ``"bridge"`` JVPs, see :mod:`fit.model`); ``"gn"`` — Gauss–Newton,
+same residuals; ``"bfgs"`` — optimistix BFGS with gradients from the replayed adjoint;
+``"adam"`` — the DiffDVR first-order baseline (Adam, lr 0.8, β = (0.9, 0.999), 200
+iterations, L1 + ``adam_smooth`` × RGB smoothness, random normal start from the seed);
+``"lm_jax"`` — the same LM on the pure-JAX reference renderer. All give the same iterates
+(LM/GN, all Jacobian paths) up to float32 round-off.
+
+Every iteration: loss, held-out PSNR (when the problem has held-out views), a checkpoint
+(``fit.checkpoint``), the progress bar and an optional ``callback(info)``. Stopping: the
+solver's rtol/atol test, ``max_steps`` (total iterations), ``time_budget`` (seconds of this
+call), stalling (no 0.1 % progress in ``patience`` iterations), ``ftol``, Ctrl-C (first:
+finish the iteration and stop; second: stop at once) or a ``KeyboardInterrupt`` raised by
+the callback — in every case the best iterate is kept.
+
+Time: ``solve_seconds`` counts everything a solver does after the shared set-up of the
+problem — the LM gain calibration (a Jacobian replay), every iteration's renders,
+replays and line searches — except JAX compilation, reported as ``compile_seconds``, and
+the held-out evaluation and checkpoint writing of the trace.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dvr.errors import bad
+from dvr.jax import DrjitRenderer
+from dvr.model import TransferFunction
+
+from .checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
+from .interrupts import is_interrupt, sigint_to_flag
+from .metrics import psnr
+from .model import LM_TAU
+from .problem import FitProblem
+from .runners import ADAM_SMOOTH, DEFAULTS, SOLVERS, AdamRunner, make_runner
+
+__all__ = ["fit", "FitResult", "fingerprint"]
+
+_COUNT_KEYS = ("forward", "adjoint", "jvp", "jacobian")
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit`.
+
+    ``z_best``: pre-activations (R, 4) of the best iterate (lowest loss L);
+    ``tf``: its transfer function; ``history``: one dict per iteration (``iteration``,
+    ``seconds`` — cumulative solver time, see the module docstring —, ``loss``,
+    ``heldout_psnr``); ``status``: ``converged``, ``stalled``, ``max_steps``,
+    ``time_budget`` or ``interrupted``."""
+
+    solver: str
+    problem: FitProblem
+    z_best: np.ndarray
+    tf: TransferFunction
+    best_loss: float
+    best_iteration: int
+    iterations: int
+    accepted_steps: int | None
+    status: str
+    history: list
+    renderer_calls: dict
+    solve_seconds: float
+    solve_cpu_seconds: float
+    wall_seconds: float
+    compile_seconds: float
+    seed: int
+    init: str
+    resumed_from: int | None = None
+    options: dict = field(default_factory=dict)
+    message: str = ""
+
+
+def fingerprint(problem: FitProblem, solver: str, init: str, seed: int, jacobian: str) -> str:
+    """A hash of everything that makes a fit the same problem: the volume (values, value
+    range, spacing, origin), every camera (eye, target, up, projection, fov or height,
+    size), the targets, weights and free knots, the settings, and the solver's options."""
+    h = hashlib.sha1()
+    v = problem.volume
+    h.update(np.ascontiguousarray(v.data).tobytes())
+    h.update(repr((v.data.shape, v.value_range, v.spacing, v.origin)).encode())
+    h.update(problem.targets.tobytes())
+    h.update(problem.free.tobytes())
+    cams = [(c.eye, c.target, c.up, c.projection, c.fov, c.height, c.width, c.height_px)
+            for c in problem.cameras]
+    h.update(repr((solver, init, int(seed), jacobian, problem.knots, problem.smoothness,
+                   sorted(problem.settings.as_dict().items()), cams)).encode())
+    if problem.weights is not None:
+        h.update(problem.weights.tobytes())
+    return h.hexdigest()
+
+
+def _validate(problem, solver, max_steps, rtol, atol, time_budget, init):
+    if solver not in SOLVERS:
+        raise bad("fit", "solver", solver, f"one of {list(SOLVERS)}")
+    if not isinstance(problem, FitProblem):
+        raise bad("fit", "problem", problem, "a fit.FitProblem")
+    d = DEFAULTS[solver]
+    max_steps = d["max_steps"] if max_steps is None else max_steps
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+        raise bad("fit", "max_steps", max_steps, "an integer >= 1")
+    out = [int(max_steps)]
+    for name, v, dv in (("rtol", rtol, d["rtol"]), ("atol", atol, d["atol"])):
+        v = dv if v is None else v
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+            raise bad("fit", name, v, "a finite tolerance >= 0")
+        out.append(float(v))
+    if time_budget is not None and not (np.isfinite(time_budget) and time_budget > 0):
+        raise bad("fit", "time_budget", time_budget, "seconds > 0 or None")
+    if init not in ("flat", "scene"):
+        raise bad("fit", "init", init, "'flat' or 'scene'")
+    return out
+
+
+def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: int = 0,
+        max_steps: int | None = None, time_budget: float | None = None,
+        rtol: float | None = None, atol: float | None = None, run_dir=None,
+        resume: bool = False, checkpoint: bool = True, callback=None, progress: bool = True,
+        jacobian: str = "compressed", linear_solver=None, trace_heldout: bool = True,
+        patience: int | None = None, stall_rtol: float = 1e-3, ftol: float = 1e-12,
+        adam_smooth: float = ADAM_SMOOTH) -> FitResult:
+    """Fit the problem's transfer function (see the module docstring).
+
+    Args:
+        problem: the :class:`FitProblem`.
+        solver: one of ``lm``, ``gn``, ``bfgs``, ``adam``, ``lm_jax``.
+        init: ``"flat"`` (q = q_scale, κ = κ_scale everywhere) or ``"scene"`` (the
+            problem's ``init_tf``). Adam ignores it: its start is random normal
+            pre-activations drawn from ``seed`` (the DiffDVR protocol).
+        seed: seeds every random choice (Adam's start); the same seed gives the same run
+            (up to Dr.Jit's float32 scatter order in the adjoint, which is not
+            deterministic).
+        max_steps: total iterations (default per solver: ``fit.runners.DEFAULTS``).
+        time_budget: stop after this many seconds of this call (None: no limit).
+        rtol, atol: optimistix stopping tolerances (Cauchy test on y and the residuals).
+        run_dir: where ``checkpoint.npz`` goes (None: no checkpoints).
+        resume: continue from ``run_dir/checkpoint.npz`` (exact solver state); refused
+            for a checkpoint of another problem (:func:`fingerprint`).
+        callback: ``callback(info: dict)`` after every iteration; raising
+            KeyboardInterrupt there stops the fit like Ctrl-C.
+        jacobian: ``"compressed"``, ``"full"`` or ``"bridge"`` (LM/GN).
+        linear_solver: a lineax solver for LM/GN (default ``Normal(Cholesky())``).
+        trace_heldout: render the held-out views after every iteration (for the trace).
+        patience, stall_rtol: LM/GN/BFGS/lm_jax also stop ("stalled") when the best loss
+            has not dropped by the fraction ``stall_rtol`` (default 0.1 %) within
+            ``patience`` iterations (default 10; BFGS 200, its progress comes in bursts):
+            at float32 round-off optimistix keeps taking or rejecting tiny steps and its
+            own Cauchy test rarely fires.
+        ftol: they stop ("converged") once the loss L (½·mean squared residual) is below
+            this: 1e-12 is an RMS residual of 1.4e-6 of the peak radiance, ~117 dB, beyond
+            which exact synthetic targets only lose float32 digits.
+    """
+    t_wall = time.perf_counter()
+    max_steps, rtol, atol = _validate(problem, solver, max_steps, rtol, atol, time_budget, init)
+    ck_path = None if run_dir is None else Path(run_dir) / CHECKPOINT_NAME
+    if resume and ck_path is None:
+        raise bad("fit", "resume", resume, "False, or True together with run_dir")
+    fp = fingerprint(problem, solver, init, seed,
+                     jacobian + (f"/{adam_smooth}" if solver == "adam" else ""))
+    if patience is None:
+        patience = 200 if solver == "bfgs" else 10
+
+    # -- start point ----------------------------------------------------------------
+    if solver == "adam":
+        z0 = np.random.default_rng(int(seed)).standard_normal((problem.knots, 4))
+    else:
+        z0 = problem.start_z(init)
+    z_fixed = z0.copy()
+    y0 = problem.params.y_of(z0)
+
+    meta0, arrays0 = None, None
+    if resume:
+        meta0, arrays0 = load_checkpoint(ck_path)
+        if meta0.get("fingerprint") != fp:
+            raise bad("fit", "resume", str(ck_path),
+                      "a checkpoint of the same problem, solver, init and seed (this one was "
+                      f"written by solver {meta0.get('solver')!r}, init {meta0.get('init')!r}, "
+                      f"seed {meta0.get('seed')!r} or for another volume, other views, "
+                      "targets, knots or settings)")
+        z_fixed = np.asarray(arrays0["z_fixed"], dtype=np.float64)
+        y0 = np.asarray(arrays0["y"], dtype=np.float64)
+
+    t_setup, c_setup = time.perf_counter(), time.process_time()
+    runner = make_runner(problem, solver, z_fixed, y0, rtol=rtol, atol=atol, jacobian=jacobian,
+                         linear_solver=linear_solver,
+                         gain=None if meta0 is None else meta0.get("gain"),
+                         adam_smooth=adam_smooth)
+    setup_s = time.perf_counter() - t_setup  # the LM gain calibration, counted below
+    setup_cpu = time.process_time() - c_setup
+    ho_rend = (DrjitRenderer(problem.volume, problem.heldout, problem.knots, problem.settings)
+               if (problem.heldout and trace_heldout) else None)
+
+    history: list = []
+    it0 = 0
+    best = {"loss": float("inf"), "y": np.asarray(y0, np.float64), "it": 0}
+    solve_s, solve_cpu = setup_s, setup_cpu
+    calls0: dict = {}
+    resumed_from = None
+    if meta0 is not None:
+        it0 = resumed_from = int(meta0["iteration"])
+        history = list(meta0.get("history", []))
+        best = {"loss": float(meta0["best_loss"]), "y": np.asarray(arrays0["y_best"], np.float64),
+                "it": int(meta0["best_iteration"])}
+        solve_s += float(meta0.get("solve_seconds", 0.0))
+        solve_cpu += float(meta0.get("solve_cpu_seconds", 0.0))
+        calls0 = dict(meta0.get("renderer_calls", {}))
+        n_state = int(meta0.get("n_state", 0))
+        st = [arrays0[f"state_{i:03d}"] for i in range(n_state)]
+        if n_state and runner.restore_state(st):
+            model = runner.objective.model
+            if model is not None:
+                model.mark_evaluated(runner.current_y())  # the restored state linearises there
+        else:
+            warnings.warn("fit: the checkpoint's solver state does not fit this solver; "
+                          "continuing from its current iterate with a fresh solver state")
+
+    def calls():
+        if solver == "lm_jax":  # JAX passes: linearize's primal, one JVP, one P-tangent jacfwd
+            n = it - it0
+            c = {"forward": n, "jvp": n, "jacobian": n}
+        else:
+            c = runner.counts.as_dict()
+        out = {k: int(calls0.get(k, 0)) + int(c.get(k, 0)) for k in _COUNT_KEYS}
+        cal = runner.objective.calibration
+        n_cal = int(calls0.get("calibration_jacobian", 0)) + (cal.jacobian if cal is not None else 0)
+        if n_cal:
+            out["calibration_jacobian"] = n_cal  # Dr.Jit replays that only set the LM gain
+        return out
+
+    last_psnr = {"y": None, "v": None}
+
+    def heldout_psnr(y):
+        if ho_rend is None:
+            return None
+        if last_psnr["y"] is not None and np.array_equal(last_psnr["y"], y):
+            return last_psnr["v"]
+        q, k = problem.params.qk(problem.params.z_of_y(y, z_fixed))
+        img = ho_rend.render(q, k).reshape(problem.heldout_targets.shape)
+        v = psnr(img, problem.heldout_targets)
+        last_psnr.update(y=y.copy(), v=v)
+        return v
+
+    def save(it, status):
+        if ck_path is None or not checkpoint:
+            return
+        st = runner.state_arrays()
+        if sum(a.nbytes for a in st) > 256 * 2 ** 20:
+            st = []  # too big (lm_jax's linearisation): resume from the iterate, fresh state
+        meta = {"solver": solver, "init": init, "seed": int(seed), "iteration": it,
+                "best_loss": best["loss"], "best_iteration": best["it"], "history": history,
+                "solve_seconds": solve_s, "solve_cpu_seconds": solve_cpu,
+                "renderer_calls": calls(), "fingerprint": fp, "n_state": len(st),
+                "status": status, "jacobian": jacobian, "gain": runner.gain,
+                "knots": problem.knots}
+        arrays = {"y": runner.current_y(), "y_best": best["y"], "z_fixed": z_fixed}
+        arrays.update({f"state_{i:03d}": a for i, a in enumerate(st)})
+        save_checkpoint(ck_path, meta, arrays)
+
+    flag = {"stop": False}
+    stall = {"ref": best["loss"], "it": it0}
+    status, message = "max_steps", ""
+    it = it0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=max_steps, initial=min(it0, max_steps), desc=f"fit {solver}",
+                   unit="it", dynamic_ncols=True, file=sys.stderr)
+    t_call = time.perf_counter()
+    try:
+        with sigint_to_flag(flag):
+            while it < max_steps:
+                t0, c0 = time.perf_counter(), time.process_time()
+                stp = runner.step()
+                dt, dc = time.perf_counter() - t0, time.process_time() - c0
+                if it == it0:
+                    dt -= runner.compile_s  # report compilation separately
+                    dc -= runner.compile_cpu
+                solve_s += dt
+                solve_cpu += dc
+                it += 1
+                loss_y, y_now = stp.loss, stp.y
+                if np.isfinite(loss_y) and loss_y < best["loss"]:
+                    best = {"loss": float(loss_y), "y": y_now.copy(), "it": it}
+                hp = heldout_psnr(y_now) if trace_heldout else None
+                rec = {"iteration": it, "seconds": solve_s, "cpu_seconds": solve_cpu,
+                       "loss": loss_y, "heldout_psnr": hp}
+                history.append(rec)
+                if bar is not None:
+                    bar.update(1)
+                    post = {"loss": f"{loss_y:.4g}"}
+                    if hp is not None:
+                        post["heldout_psnr"] = f"{hp:.2f}"
+                    bar.set_postfix(post)
+                if runner.stops_on_tolerance:
+                    if stp.done:
+                        status, message = "converged", stp.message
+                    if ftol and np.isfinite(loss_y) and loss_y < ftol:
+                        status, message = "converged", f"loss below ftol = {ftol:g}"
+                if np.isfinite(loss_y) and loss_y < stall["ref"] * (1 - stall_rtol):
+                    stall.update(ref=loss_y, it=it)
+                elif runner.stops_on_tolerance and patience and it - stall["it"] >= patience:
+                    status = "stalled"
+                save(it, "running")
+                if callback is not None:
+                    callback(dict(rec, solver=solver, y=y_now, calls=calls()))
+                if status in ("converged", "stalled"):
+                    break
+                if flag["stop"]:
+                    status = "interrupted"
+                    break
+                if time_budget is not None and time.perf_counter() - t_call > time_budget:
+                    status = "time_budget"
+                    break
+    except BaseException as e:  # noqa: BLE001 - Ctrl-C through JAX shows up wrapped
+        if not is_interrupt(e):
+            raise
+        status = "interrupted"
+    finally:
+        if bar is not None:
+            bar.close()
+    if status != "interrupted" or it > it0:
+        save(it, status)
+    z_best = problem.params.z_of_y(best["y"], z_fixed)
+    return FitResult(
+        solver=solver, problem=problem, z_best=z_best, tf=problem.z_to_tf(z_best),
+        best_loss=best["loss"], best_iteration=best["it"], iterations=it,
+        accepted_steps=runner.accepted_steps(), status=status, history=history,
+        renderer_calls=calls(), solve_seconds=solve_s, solve_cpu_seconds=solve_cpu,
+        wall_seconds=time.perf_counter() - t_wall, compile_seconds=runner.compile_s,
+        seed=int(seed), init=("random_normal" if isinstance(runner, AdamRunner) else init),
+        resumed_from=resumed_from,
+        options={"max_steps": max_steps, "rtol": rtol, "atol": atol, "time_budget": time_budget,
+                 "jacobian": jacobian if solver in ("lm", "gn") else None,
+                 "residual_gain": runner.gain, "lm_tau": LM_TAU,
+                 "patience": patience, "stall_rtol": stall_rtol, "ftol": ftol,
+                 "setup_seconds": setup_s,
+                 "adam_smooth": adam_smooth if solver == "adam" else None},
+        message=message)

@@ -1,0 +1,322 @@
+"""The image term of a fit on the Dr.Jit renderer: residuals, Jacobian, normal equations.
+
+Residuals of the free pre-activations ``y`` (``fit.params``) over the training pixels
+whose rays hit the volume box: ``r = w·(img(q(y), κ(y)) − target)`` (M' = 4·hits values).
+
+**Normal equations, accumulated by blocks.** The rays are cut into blocks (each view's hit
+rays, at most ``block_rays`` per block, in view order). A block's Dr.Jit Jacobian replay
+(``dvr.jax.DrjitRenderer.jacobian``: every pixel's derivative with respect to every knot)
+is contracted at once into :class:`NormalBlocks` — the R-space sums ``Σ wJ_qᵀ wJ_q``,
+``Σ wJ_κᵀ wJ_κ``, ``Σ wJ_qᵀ wJ_κ``, ``Σ wJᵀ r`` and ``Σ r²`` in float64, using the block
+structure (∂RGB_c/∂q_{k,c'} = 0 for c ≠ c', ∂A/∂q = 0) — and the blocks are summed in a
+fixed order, so the result does not depend on how the blocks are shared between workers.
+:meth:`NormalBlocks.assemble` restricts them to the free knots and applies the softplus
+chain rule: ``G = [J r]ᵀ[J r]`` ((P+1)×(P+1)).
+
+**Compression.** With ``G = UᵀU`` (Cholesky, U upper triangular), the compressed residual
+``r_c = U[:, P]`` and its Jacobian ``J_c = U[:, :P]`` satisfy ``‖J_c δ + r_c‖ = ‖J δ + r‖``
+for every step δ and ``‖r_c‖ = ‖r‖`` (U = QᵀB for the thin QR B = [J r] = QU), so
+Levenberg–Marquardt and Gauss–Newton take exactly the steps of the full problem, their
+trust-region tests see the true loss, and the linear algebra is (P+1)×P instead of M'×P.
+
+``mode="full"`` keeps the plain path: ``residual(y)`` is the (M',) vector and the tangent
+callback returns rows of the full M'×P Jacobian (one replay, kept for the iterate).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dvr.errors import bad
+from dvr.jax import CallCounts, DrjitRenderer
+
+from .blas import blas_threads
+
+__all__ = ["DrjitModel", "NormalBlocks", "lm_gain", "LM_TAU", "BLOCK_RAYS"]
+
+#: LM damping relative to the mean curvature at the start: see :func:`lm_gain`
+LM_TAU = 1e-8
+#: most rays in one Jacobian block (bounds the N·R·5 float32 Jacobian of a replay)
+BLOCK_RAYS = 1 << 16
+
+
+@dataclass
+class NormalBlocks:
+    """R-space sums of one or more ray blocks (float64): ``Aqq[c] = Σ (wJq)ᵀ(wJq)`` per
+    channel (R, R), ``Akk = Σ_c (wJκ_c)ᵀ(wJκ_c)`` (R, R), ``Aqk[c] = Σ (wJq)ᵀ(wJκ_c)``,
+    ``gq[c] = Σ (wJq)ᵀ r_c`` (R,), ``gk = Σ_c (wJκ_c)ᵀ r_c`` (R,) and ``sse = Σ r²``."""
+
+    Aqq: np.ndarray
+    Akk: np.ndarray
+    Aqk: np.ndarray
+    gq: np.ndarray
+    gk: np.ndarray
+    sse: float
+
+    @staticmethod
+    def zeros(R: int) -> "NormalBlocks":
+        return NormalBlocks(np.zeros((3, R, R)), np.zeros((R, R)), np.zeros((3, R, R)),
+                            np.zeros((3, R)), np.zeros(R), 0.0)
+
+    def __add__(self, o: "NormalBlocks") -> "NormalBlocks":
+        return NormalBlocks(self.Aqq + o.Aqq, self.Akk + o.Akk, self.Aqk + o.Aqk,
+                            self.gq + o.gq, self.gk + o.gk, self.sse + o.sse)
+
+    @staticmethod
+    def of(img, Jq, Jk, target, weight) -> "NormalBlocks":
+        """The sums of one block from its images ``(n, 4)``, compact Jacobian ``Jq (n, R)``
+        and ``Jk (n, R, 4)`` (``DrjitRenderer.jacobian``), targets and weights ``(n, 4)``."""
+        w = np.asarray(weight, np.float64)
+        res = (np.asarray(img, np.float64) - target) * w
+        R = Jq.shape[1]
+        Wq = [np.multiply(Jq, w[:, c:c + 1]) for c in range(3)]
+        Wk = [np.multiply(Jk[:, :, c], w[:, c:c + 1]) for c in range(4)]
+        same_rgb = bool(np.all(w[:, 0] == w[:, 1]) and np.all(w[:, 0] == w[:, 2]))
+        A0 = Wq[0].T @ Wq[0]
+        Aqq = np.stack([A0] * 3 if same_rgb else [A0] + [Wq[c].T @ Wq[c] for c in (1, 2)])
+        Akk = sum(Wk[c].T @ Wk[c] for c in range(4))
+        Aqk = np.stack([Wq[c].T @ Wk[c] for c in range(3)])
+        gq = np.stack([Wq[c].T @ res[:, c] for c in range(3)])
+        gk = sum(Wk[c].T @ res[:, c] for c in range(4))
+        return NormalBlocks(Aqq, np.asarray(Akk).reshape(R, R), Aqk, gq, np.asarray(gk),
+                            float(np.sum(res * res)))
+
+    def assemble(self, params, z) -> np.ndarray:
+        """``G = [J r]ᵀ[J r]`` ((P+1)×(P+1), float64) over the free knots of ``params``
+        (:class:`fit.params.Parametrisation`) at pre-activations ``z``, the softplus chain
+        rule applied; unknown order: 4 per free knot (q_r, q_g, q_b, κ)."""
+        F = params.free_index
+        nf, P = F.size, params.n_params
+        dq, dk = params.chain(np.asarray(z, np.float64)[F])
+        G = np.zeros((P + 1, P + 1))
+        ik = 4 * np.arange(nf) + 3
+        sub = np.ix_(F, F)
+        G[np.ix_(ik, ik)] = self.Akk[sub] * np.outer(dk, dk)
+        G[ik, P] = G[P, ik] = self.gk[F] * dk
+        for c in range(3):
+            iq = 4 * np.arange(nf) + c
+            G[np.ix_(iq, iq)] = self.Aqq[c][sub] * np.outer(dq[:, c], dq[:, c])
+            B = self.Aqk[c][sub] * np.outer(dq[:, c], dk)
+            G[np.ix_(iq, ik)] = B
+            G[np.ix_(ik, iq)] = B.T
+            G[iq, P] = G[P, iq] = self.gq[c][F] * dq[:, c]
+        G[P, P] = self.sse
+        return G
+
+
+def ray_blocks(problem, block_rays: int = BLOCK_RAYS) -> list[np.ndarray]:
+    """Indices (into the problem's rays) of the hit rays, one array per block: each
+    view's hit rays in order, cut into runs of at most ``block_rays``."""
+    out, start = [], 0
+    hit = problem.hit
+    for c in problem.cameras:
+        idx = start + np.nonzero(hit[start:start + c.pixels])[0]
+        for a in range(0, idx.size, block_rays):
+            out.append(idx[a:a + block_rays])
+        start += c.pixels
+    return out
+
+
+class DrjitModel:
+    """Residuals of the free pre-activations ``y`` and their Jacobian, on Dr.Jit (module
+    docstring); ``mode`` is ``"compressed"`` (default) or ``"full"``."""
+
+    def __init__(self, problem, z_fixed, mode: str = "compressed", block_rays: int = BLOCK_RAYS):
+        if mode not in ("compressed", "full"):
+            raise bad("DrjitModel", "mode", mode, "'compressed' or 'full'")
+        self.p = problem
+        self.par = problem.params
+        self.mode = mode
+        self.z_fixed = np.asarray(z_fixed, dtype=np.float64)
+        self.P = problem.n_params
+        self.counts = CallCounts()
+        index = np.nonzero(problem.hit)[0]
+        pos = np.full(problem.rays.count, -1)
+        pos[index] = np.arange(index.size)
+        self.blocks = []
+        for idx in ray_blocks(problem, block_rays):
+            r = DrjitRenderer(problem.volume, problem.cameras, problem.knots, problem.settings,
+                              keep=idx, rays=problem.rays)
+            j = pos[idx]
+            self.blocks.append((r, problem.res_target[j].astype(np.float64),
+                                problem.res_weight[j].astype(np.float64)))
+        self.target = problem.res_target.astype(np.float32)
+        self.w = problem.res_weight.astype(np.float32)
+        self.M = int(self.target.size)
+        self.out_size = self.P + 1 if mode == "compressed" else self.M
+        self._cache: dict = {}
+        self._evaluated: set = set()
+        self.ridge_used = 0
+        self.skipped_jvp = 0
+
+    def qk(self, y):
+        """``(z, q, κ)`` of the free pre-activations ``y``."""
+        z = self.par.z_of_y(np.asarray(y, dtype=np.float64).reshape(-1)[: self.P], self.z_fixed)
+        q, k = self.par.qk(z)
+        return z, q, k
+
+    def _key(self, y):
+        y = np.asarray(y, dtype=np.float32).reshape(-1)[: self.P]
+        return y, hashlib.sha1(y.tobytes()).hexdigest()
+
+    def _remember(self, key, value):
+        # least recently used first; compressed entries are small ((P+1)×P), full ones
+        # are M×P (hundreds of MB on the main problem)
+        size = 32 if self.mode == "compressed" else 2
+        while len(self._cache) >= size:
+            self._cache.pop(next(iter(self._cache)))
+        self._cache[key] = value
+        return value
+
+    def _lookup(self, key):
+        if key in self._cache:
+            v = self._cache.pop(key)
+            self._cache[key] = v  # most recently used
+            return v
+        return None
+
+    # -- normal equations -------------------------------------------------------------
+    def normal_blocks(self, q, k) -> NormalBlocks:
+        """The :class:`NormalBlocks` of all ray blocks at knot values ``(q, κ)``: one
+        primal render and one Jacobian replay per block, summed in block order."""
+        total = NormalBlocks.zeros(self.p.knots)
+        with blas_threads(1):
+            for r, tgt, w in self.blocks:
+                img, Jq, Jk = r.jacobian(q, k)
+                total = total + NormalBlocks.of(img, Jq, Jk, tgt, w)
+        self.counts.forward += 1
+        self.counts.jacobian += 1
+        return total
+
+    def compressed(self, y):
+        """``(r_c (P+1,), J_c (P+1, P))`` float32 at ``y`` (module docstring; cached)."""
+        y, key = self._key(y)
+        hit = self._lookup(key)
+        if hit is not None:
+            return hit
+        z, q, k = self.qk(y)
+        G = self.normal_blocks(q, k).assemble(self.par, z)
+        U = self._cholesky_upper(G)
+        P = self.P
+        out = (U[:, P].astype(np.float32), np.ascontiguousarray(U[:, :P], dtype=np.float32))
+        return self._remember(key, out)
+
+    def _cholesky_upper(self, G):
+        scale = float(np.max(np.abs(np.diag(G)))) or 1.0
+        eps = 0.0
+        for _ in range(8):
+            try:
+                L = np.linalg.cholesky(G + eps * scale * np.eye(G.shape[0]))
+                if eps:
+                    self.ridge_used += 1
+                return L.T
+            except np.linalg.LinAlgError:
+                eps = 1e-14 if eps == 0 else eps * 100
+        w_, V = np.linalg.eigh(G)  # last resort: any square root gives the same model
+        return np.sqrt(np.maximum(w_, 0))[:, None] * V.T
+
+    # -- full -------------------------------------------------------------------------
+    def _images(self, q, k):
+        return np.concatenate([r.render(q, k) for r, _, _ in self.blocks])
+
+    def residual_full(self, y) -> np.ndarray:
+        _, q, k = self.qk(y)
+        img = self._images(q, k)
+        self.counts.forward += 1
+        return ((img - self.target) * self.w).reshape(-1).astype(np.float32)
+
+    def jacobian_T(self, y) -> np.ndarray:
+        """Full Jacobian, transposed: float32 (P, M')."""
+        y, key = self._key(y)
+        hit = self._lookup(key)
+        if hit is not None:
+            return hit
+        z, q, k = self.qk(y)
+        with blas_threads(1):
+            parts = [r.jacobian(q, k) for r, _, _ in self.blocks]
+        self.counts.forward += 1
+        self.counts.jacobian += 1
+        Jq = np.concatenate([p[1] for p in parts])
+        Jk = np.concatenate([p[2] for p in parts])
+        F = self.par.free_index
+        dq, dk = (v.astype(np.float32) for v in self.par.chain(z[F]))
+        n = Jq.shape[0]
+        JT = np.zeros((F.size, 4, n, 4), dtype=np.float32)
+        JqF = np.ascontiguousarray(Jq[:, F].T)  # (nf, n)
+        for c in range(3):
+            JT[:, c, :, c] = JqF * dq[:, c:c + 1] * self.w[None, :, c]
+        JT[:, 3] = np.transpose(Jk[:, F, :], (1, 0, 2)) * dk[:, None, None] * self.w[None]
+        return self._remember(key, JT.reshape(self.P, self.M))
+
+    # -- JAX --------------------------------------------------------------------------
+    def residual(self, y) -> np.ndarray:
+        self._evaluated.add(self._key(y)[1])
+        return self.compressed(y)[0] if self.mode == "compressed" else self.residual_full(y)
+
+    def mark_evaluated(self, y) -> None:
+        """Declare ``y`` a point whose residual the solver has seen (a restored state)."""
+        self._evaluated.add(self._key(y)[1])
+
+    def jax_function(self):
+        """``y (P,) -> residuals (out_size,)``, forward-differentiable (custom_jvp): the
+        tangent callback takes the whole batch of tangents at once
+        (``vmap_method="expand_dims"``), so optimistix's ``jac="fwd"`` reaches Dr.Jit once
+        per iterate."""
+        P, S = self.P, self.out_size
+        shape = jax.ShapeDtypeStruct((S,), jnp.float32)
+        eye = np.eye(P, dtype=np.float32)
+
+        def tangent_cb(y, ty):
+            if np.asarray(y).size != P:
+                raise ValueError(f"DrjitModel: a batched primal of shape {np.shape(y)} "
+                                 "(only tangents may be batched)")
+            ty = np.asarray(ty, dtype=np.float32)
+            lead = ty.shape[:-1]
+            t2 = ty.reshape(-1, P)
+            if self._key(y)[1] not in self._evaluated:
+                # a Jacobian at a point whose residual was never evaluated: only the
+                # zero-filled f_info of optimistix's initial state (its trust-region
+                # prediction is computed but not used on the first step). Skip the replay.
+                self.skipped_jvp += 1
+                return np.zeros(lead + (S,), np.float32)
+            if self.mode == "compressed":
+                out = t2 @ self.compressed(y)[1].T
+            else:
+                JT = self.jacobian_T(y)
+                out = JT if (t2.shape[0] == P and np.array_equal(t2, eye)) else t2 @ JT
+            return np.asarray(out, dtype=np.float32).reshape(lead + (S,))
+
+        @jax.custom_jvp
+        def f(y):
+            return jax.pure_callback(self.residual, shape, y)
+
+        @f.defjvp
+        def f_jvp(primals, tangents):
+            (y,), (ty,) = primals, tangents
+            return f(y), jax.pure_callback(tangent_cb, shape, y, ty, vmap_method="expand_dims")
+
+        return f
+
+
+def lm_gain(model: DrjitModel, y0, tau: float | None = None) -> float:
+    """Residual gain g that sets optimistix LM's initial damping.
+
+    ``optimistix.LevenbergMarquardt`` starts with λ = 1 in the units of the residuals
+    (it solves (JᵀJ + λI)δ = −Jᵀr) and lowers it only after steps whose actual reduction
+    is within 1 % of the predicted one, so its behaviour depends on how the residuals are
+    scaled. Multiplying the residuals by ``g = 1/sqrt(τ·mean diag JᵀJ)`` (at the start,
+    from the Jacobian the first step needs anyway) makes λ = τ relative to the mean
+    curvature: near Gauss–Newton, with the trust region still rejecting bad steps (each
+    rejection multiplies λ by 4). The minimiser does not change; the reported loss is
+    divided by g²."""
+    tau = LM_TAU if tau is None else float(tau)
+    _, Jc = model.compressed(y0)
+    d = float(np.mean(np.asarray(Jc, np.float64) ** 2) * Jc.shape[0])  # mean diag of JcᵀJc
+    if not (np.isfinite(d) and d > 0):
+        return 1.0
+    return float(1.0 / np.sqrt(tau * d))

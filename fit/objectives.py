@@ -1,0 +1,181 @@
+"""What each solver minimises, as JAX functions of the free pre-activations ``y``.
+
+- :func:`least_squares` — the residual vector for LM/GN on Dr.Jit: the compressed normal
+  equations or the full residuals (:class:`fit.model.DrjitModel`), or the plain JVP
+  bridge (``dvr.jax.jax_render_jvp``); the prior residuals of :mod:`fit.params` are
+  appended;
+- :func:`least_squares_jax` — the same residuals rendered by the pure-JAX reference
+  (``dvr.verify.reference``), for the renderer comparison;
+- :func:`l2_loss` — the problem's loss L as one scalar (BFGS), gradients from the replayed
+  adjoint (``dvr.jax.jax_render_vjp``);
+- :func:`adam_loss` — the DiffDVR loss: mean |image residual| + ``smooth`` × mean over
+  knots and channels of (q̂_{k+1} − q̂_k)² with q̂ = q/q_scale.
+
+Each returns an :class:`Objective`: ``fn(y, args) -> (value, None)`` in optimistix's
+convention, how to turn the value into the problem's loss (``loss = raw·loss_scale +
+loss_offset``), and the renderer-pass counts it accumulates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+
+from dvr.errors import bad
+from dvr.jax import CallCounts, DrjitRenderer, jax_render_jvp, jax_render_vjp
+
+from .model import DrjitModel
+
+__all__ = ["Objective", "least_squares", "least_squares_jax", "l2_loss", "adam_loss",
+           "JACOBIANS"]
+
+#: the Jacobian paths of LM/GN on Dr.Jit
+JACOBIANS = ("compressed", "full", "bridge")
+
+
+@dataclass
+class Objective:
+    """A solver's function and its bookkeeping (module docstring). ``size``: the length
+    of the residual vector (least squares) or None (a scalar loss)."""
+
+    fn: object
+    size: int | None
+    counts: CallCounts = field(default_factory=CallCounts)
+    model: DrjitModel | None = None
+    loss_scale: float = 1.0
+    loss_offset: float = 0.0
+    gain: float = 1.0
+    #: renderer passes spent only on calibrating the LM gain (their own model's counts)
+    calibration: CallCounts | None = None
+
+    @property
+    def struct(self):
+        shape = () if self.size is None else (self.size,)
+        return jax.ShapeDtypeStruct(shape, jnp.float32)
+
+
+def _qk(problem, z_fixed):
+    par = problem.params
+    zf = jnp.asarray(z_fixed, jnp.float32)
+
+    def qk(y):
+        return par.qk(par.z_of_y(y, zf, jnp), jnp)
+
+    def prior(y):
+        return par.prior_residual(par.z_of_y(y, zf, jnp), jnp)
+
+    return qk, prior
+
+
+def _hit_renderer(problem) -> DrjitRenderer:
+    return DrjitRenderer(problem.volume, problem.cameras, problem.knots, problem.settings,
+                         keep=problem.hit, rays=problem.rays)
+
+
+def _with_prior(problem, z_fixed, image_res, n_image: int, gain: float):
+    _, prior = _qk(problem, z_fixed)
+    n_prior = 4 * (problem.knots - 1) if problem.smoothness > 0 else 0
+
+    def fn(y, args):
+        r = image_res(y)
+        if n_prior:
+            r = jnp.concatenate([r, prior(y)])
+        return gain * r, None
+
+    return fn, n_image + n_prior
+
+
+def least_squares(problem, z_fixed, jacobian: str = "compressed", gain: float = 1.0,
+                  model: DrjitModel | None = None) -> Objective:
+    """LM/GN residuals on Dr.Jit (module docstring); ``model`` reuses a
+    :class:`DrjitModel` of the same mode (its cached first Jacobian included)."""
+    if jacobian not in JACOBIANS:
+        raise bad("fit", "jacobian", jacobian, "'compressed' (default), 'full' or 'bridge'")
+    if jacobian == "bridge":
+        rend = _hit_renderer(problem)
+        f = jax_render_jvp(rend)
+        qk, _ = _qk(problem, z_fixed)
+        tgt, w = jnp.asarray(problem.res_target), jnp.asarray(problem.res_weight)
+
+        def image_res(y):
+            q, k = qk(y)
+            return ((f(q, k) - tgt) * w).ravel()
+
+        fn, size = _with_prior(problem, z_fixed, image_res, problem.res_target.size, gain)
+        return _scaled(problem, Objective(fn, size, rend.counts, None, gain=gain))
+    if model is None or model.mode != jacobian:
+        model = DrjitModel(problem, z_fixed, jacobian)
+    fn, size = _with_prior(problem, z_fixed, model.jax_function(), model.out_size, gain)
+    return _scaled(problem, Objective(fn, size, model.counts, model, gain=gain))
+
+
+def least_squares_jax(problem, z_fixed, gain: float = 1.0) -> Objective:
+    """The LM residuals rendered by the pure-JAX reference (every image residual)."""
+    from dvr.verify import reference
+
+    rays, h, st = problem.rays, problem.hit, problem.settings
+    qk, _ = _qk(problem, z_fixed)
+    grid = jnp.asarray(problem.volume.normalized())
+    o = jnp.asarray(rays.origins[h], jnp.float32)
+    d = jnp.asarray(rays.directions[h], jnp.float32)
+    xi = None if st.jitter_seed is None else jnp.asarray(rays.xi[h])
+    vol = problem.volume
+    tgt, w = jnp.asarray(problem.res_target), jnp.asarray(problem.res_weight)
+
+    def image_res(y):
+        q, k = qk(y)
+        img = reference.render_rays(grid, q, k, o, d, spacing=vol.spacing, origin=vol.origin,
+                                    step_length=problem.step_length, background=st.background,
+                                    jitter=xi, early_termination=st.early_termination)
+        return ((img - tgt) * w).ravel()
+
+    fn, size = _with_prior(problem, z_fixed, image_res, problem.res_target.size, gain)
+    return _scaled(problem, Objective(fn, size, CallCounts(), None, gain=gain))
+
+
+def _scaled(problem, obj: Objective) -> Objective:
+    # optimistix reports ½Σr² of the gained residuals; L = that / (M g²) + the misses' part
+    obj.loss_scale = 1.0 / (problem.n_residuals * obj.gain ** 2)
+    obj.loss_offset = 0.5 * problem.miss_sse / problem.n_residuals
+    return obj
+
+
+def l2_loss(problem, z_fixed, scale: float = 1.0) -> Objective:
+    """``scale``·L (the problem's loss) through the replayed adjoint."""
+    rend = _hit_renderer(problem)
+    f = jax_render_vjp(rend)
+    qk, prior = _qk(problem, z_fixed)
+    tgt, w = jnp.asarray(problem.res_target), jnp.asarray(problem.res_weight)
+    M, miss_sse, lam = problem.n_residuals, problem.miss_sse, problem.smoothness
+
+    def loss(y, args):
+        q, k = qk(y)
+        r = (f(q, k) - tgt) * w
+        out = 0.5 * (jnp.sum(r * r) + miss_sse) / M
+        if lam > 0:
+            pr = prior(y)
+            out = out + 0.5 * jnp.sum(pr * pr) / M
+        return scale * out, None
+
+    return Objective(loss, None, rend.counts, None, loss_scale=1.0 / scale)
+
+
+def adam_loss(problem, z_fixed, smooth: float) -> Objective:
+    """The DiffDVR loss (module docstring) through the replayed adjoint."""
+    rend = _hit_renderer(problem)
+    f = jax_render_vjp(rend)
+    qk, _ = _qk(problem, z_fixed)
+    tgt, w = jnp.asarray(problem.res_target), jnp.asarray(problem.res_weight)
+    M, q_scale = problem.n_residuals, problem.q_scale
+
+    def loss(y, args):
+        q, k = qk(y)
+        r = (f(q, k) - tgt) * w
+        l1 = jnp.sum(jnp.abs(r)) / M
+        # the prior on the RGB emission table, in the problem's units q̂ = q/q_scale
+        # (= softplus of the pre-activations Adam moves)
+        return l1 + smooth * jnp.mean(jnp.diff(q / q_scale, axis=0) ** 2), None
+
+    return Objective(loss, None, rend.counts, None)
