@@ -22,19 +22,8 @@ from importlib import import_module
 
 from . import _llvm  # noqa: F401  (must run before drjit is imported)
 from .march import backend, set_backend
-from .model import (
-    Camera,
-    Rays,
-    RenderSettings,
-    TransferFunction,
-    Volume,
-    fibonacci_sphere,
-    intersect_box,
-    jitter_offsets,
-    orbit,
-    over,
-    over_premultiplied,
-)
+from .model import (Camera, Rays, RenderSettings, TransferFunction, Volume, fibonacci_sphere,
+                    intersect_box, jitter_offsets, orbit, over, over_premultiplied)
 from .render import render, render_rays, render_rays_autodiff
 
 _LAZY = {

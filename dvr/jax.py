@@ -37,18 +37,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import bad
-from .march import (
-    JACOBIAN_COLUMNS,
-    MarchSettings,
-    VolumeRays,
-    device_grid,
-    device_rays,
-    jacobian,
-    pack_table,
-    primal,
-    rgba_numpy,
-    types,
-)
+from .march import (JACOBIAN_COLUMNS, MarchSettings, VolumeRays, device_grid, device_rays, jacobian,
+                    pack_table, primal, rgba_numpy, types)
 from .model import Rays, RenderSettings, Volume, check_knots
 from .render import compose_rgba, render_rays, resolve_settings
 

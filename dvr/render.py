@@ -19,19 +19,8 @@ import drjit as dr
 import numpy as np
 
 from .errors import bad
-from .march import (
-    MarchSettings,
-    VolumeRays,
-    adjoint,
-    device_floats,
-    device_grid,
-    device_rays,
-    pack_table,
-    primal,
-    rgba_numpy,
-    tangent,
-    types,
-)
+from .march import (EA, MarchSettings, VolumeRays, adjoint, device_floats, device_grid, device_rays,
+                    pack_table, primal, rgba_numpy, tangent, types)
 from .model import Camera, Rays, RenderSettings, TransferFunction, Volume
 
 __all__ = ["RenderOp", "render_rays", "render_rays_autodiff", "render", "compose_rgba",
@@ -58,13 +47,16 @@ def tangent_rgba(m, dC, dlogT, T, background):
 
 
 class RenderOp(dr.CustomOp):
-    """Primal: march each ray; backward: replay it; forward: tangent march."""
+    """Primal: march each ray; backward: replay it; forward: tangent march. ``material``
+    (default plain EA) turns each sample's TF value into what it composites (shaded EA
+    passes its own, ``dvr.modes.shading``)."""
 
-    def eval(self, grid, table, ray, st, want_grid_grad):
+    def eval(self, grid, table, ray, st, want_grid_grad, material=EA):
         self.m = m = types(st.double)
         self.table, self.st, self.want_grid_grad = table, st, want_grid_grad
+        self.material = material
         self.path = VolumeRays(m, grid, ray, st)
-        C, T = primal(m, self.path, table, st.knots)
+        C, T = primal(m, self.path, table, st.knots, material=material)
         dr.eval(C, T)
         self.C, self.T = C, T
         return compose_rgba(m, C, T, st.background)
@@ -75,7 +67,7 @@ class RenderOp(dr.CustomOp):
         grad_grid = dr.zeros(m.Float, dr.width(self.path.grid)) if self.want_grid_grad else None
         dC, dT = split_grad_out(m, self.grad_out(), st.background)
         adjoint(m, self.path, self.table, st.knots, self.C, dC, dT * self.T, grad_table,
-                grad_grid=grad_grid)
+                grad_grid=grad_grid, material=self.material)
         self.set_grad_in("table", grad_table)
         if grad_grid is not None:
             self.set_grad_in("grid", grad_grid)
@@ -86,7 +78,7 @@ class RenderOp(dr.CustomOp):
         tg = tg if dr.width(tg) == dr.width(self.path.grid) else None
         tt = tt if dr.width(tt) == dr.width(self.table) else None
         dC, dlogT = tangent(m, self.path, self.table, st.knots, tangent_table=tt,
-                            tangent_grid=tg)
+                            tangent_grid=tg, material=self.material)
         self.set_grad_out(tangent_rgba(m, dC, dlogT, self.T, st.background))
 
     def name(self):

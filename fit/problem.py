@@ -42,14 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from dvr.errors import bad
-from dvr.model import (
-    Camera,
-    Rays,
-    RenderSettings,
-    TransferFunction,
-    Volume,
-    check_knots,
-)
+from dvr.model import Camera, Rays, RenderSettings, TransferFunction, Volume, check_knots
 from dvr.render import render
 
 from .params import Parametrisation

@@ -23,14 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dvr.io import (
-    atomic_write_bytes,
-    auto_exposure,
-    save_transfer,
-    tonemap,
-    write_exr,
-    write_png,
-)
+from dvr.io import atomic_write_bytes, auto_exposure, save_transfer, tonemap, write_exr, write_png
 
 from .metrics import psnr, ssim, tf_error
 

@@ -43,14 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import bad
-from ..io import (
-    auto_exposure,
-    load_transfer,
-    read_scene_doc,
-    scene_from_dict,
-    write_exr,
-    write_png,
-)
+from ..io import auto_exposure, load_transfer, read_scene_doc, scene_from_dict, write_exr, write_png
 from ..modes import MODES, OPTIONS, render_mode
 from .args import positive, transfer_argument
 

@@ -11,36 +11,14 @@
 """
 
 from .files import as_path, atomic_path, atomic_write_bytes, existing_file
-from .images import (
-                     auto_exposure,
-                     read_exr,
-                     read_exr_channels,
-                     srgb_encode,
-                     tonemap,
-                     write_exr,
-                     write_png,
-)
-from .presets import (
-                     from_paraview,
-                     kappa_to_opacity,
-                     opacity_to_kappa,
-                     read_csv,
-                     to_paraview,
-                     write_csv,
-                     write_paraview,
-)
+from .images import (auto_exposure, read_exr, read_exr_channels, srgb_encode, tonemap, write_exr,
+                     write_png)
+from .presets import (from_paraview, kappa_to_opacity, opacity_to_kappa, read_csv, to_paraview,
+                      write_csv, write_paraview)
 from .scene import Scene, load_scene, read_scene_doc, save_scene, scene_from_dict
 from .transfers import TRANSFER_SUFFIXES, load_transfer, read_toml, save_transfer
-from .volumes import (
-                     VOLUME_SUFFIXES,
-                     load_volume,
-                     read_npy,
-                     read_nrrd,
-                     read_vol,
-                     read_volume_file,
-                     save_vol,
-                     write_vol,
-)
+from .volumes import (VOLUME_SUFFIXES, load_volume, read_npy, read_nrrd, read_vol, read_volume_file,
+                      save_vol, write_vol)
 
 __all__ = ["Scene", "TRANSFER_SUFFIXES", "VOLUME_SUFFIXES", "as_path", "atomic_path",
            "atomic_write_bytes", "auto_exposure", "existing_file", "from_paraview",

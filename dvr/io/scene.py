@@ -94,14 +94,7 @@ import numpy as np
 
 from ..analytic import ANALYTIC_FIELDS, analytic_field
 from ..errors import bad
-from ..model import (
-    Camera,
-    RenderSettings,
-    TransferFunction,
-    Volume,
-    fibonacci_sphere,
-    orbit,
-)
+from ..model import Camera, RenderSettings, TransferFunction, Volume, fibonacci_sphere, orbit
 from ..render import render
 from .transfers import read_toml
 from .volumes import load_volume

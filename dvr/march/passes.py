@@ -26,15 +26,8 @@ from __future__ import annotations
 import drjit as dr
 
 from ..errors import bad
-from .step import (
-    adjoint_terms,
-    contribute,
-    ea_step,
-    gather_hat,
-    scatter_hat,
-    tangent_terms,
-    tf_lookup,
-)
+from .step import (adjoint_terms, contribute, ea_step, gather_hat, scatter_hat, tangent_terms,
+                   tf_lookup)
 
 __all__ = ["Material", "EA", "primal", "adjoint", "tangent", "jacobian", "JACOBIAN_COLUMNS"]
 

@@ -17,15 +17,7 @@ import drjit as dr
 import numpy as np
 
 from ..errors import bad
-from ..march import (
-    MarchSettings,
-    Ray,
-    VolumeRays,
-    device_grid,
-    device_rays,
-    sample_s,
-    types,
-)
+from ..march import MarchSettings, Ray, VolumeRays, device_grid, device_rays, sample_s, types
 from ..model import Rays, TransferFunction, Volume
 from ..render import cameras_list, resolve_settings, split_views
 from .shading import Shading, blinn_phong, gradient

@@ -43,31 +43,11 @@ import numpy as np
 
 from ..analytic import blob_volume, ortho_view, sharp_transfer
 from ..errors import bad
-from ..march import (
-    MarchSettings,
-    Ray,
-    Segments,
-    VolumeRays,
-    adjoint,
-    device_floats,
-    device_grid,
-    device_rays,
-    pack_table,
-    primal,
-    rgba_numpy,
-    sample_s,
-    tangent,
-    types,
-)
+from ..march import (MarchSettings, Ray, Segments, VolumeRays, adjoint, device_floats, device_grid,
+                     device_rays, pack_table, primal, rgba_numpy, sample_s, tangent, types)
 from ..model import Rays, TransferFunction, Volume
-from ..render import (
-    cameras_list,
-    compose_rgba,
-    render,
-    resolve_settings,
-    split_grad_out,
-    split_views,
-)
+from ..render import (cameras_list, compose_rgba, render, resolve_settings, split_grad_out,
+                      split_views)
 
 #: default number of midpoint sub-steps per segment
 SAMPLES = 64

@@ -33,30 +33,10 @@ import drjit as dr
 import numpy as np
 
 from ..errors import bad
-from ..march import (
-    MarchSettings,
-    Material,
-    VolumeRays,
-    adjoint,
-    device_floats,
-    device_grid,
-    device_rays,
-    pack_table,
-    primal,
-    rgba_numpy,
-    sample_s,
-    tangent,
-    types,
-)
+from ..march import (Material, MarchSettings, device_floats, device_grid, device_rays,
+                     pack_table, rgba_numpy, sample_s, types)
 from ..model import Rays, TransferFunction, Volume
-from ..render import (
-    cameras_list,
-    compose_rgba,
-    resolve_settings,
-    split_grad_out,
-    split_views,
-    tangent_rgba,
-)
+from ..render import RenderOp, cameras_list, resolve_settings, split_views
 
 #: gradient magnitude (per world unit) below which a sample has no normal
 GRAD_EPS = 1e-6
@@ -195,40 +175,6 @@ class ShadedMaterial(Material):
         return g_q * (M * A), M * (g_k + B * (g_q.x + g_q.y + g_q.z))
 
 
-class ShadedRenderOp(dr.CustomOp):
-    """Shaded EA: primal march, replayed adjoint and tangent march w.r.t. the TF table."""
-
-    def eval(self, table, grid, ray, st, sh, g_max):
-        self.m = m = types(st.double)
-        self.table, self.st = table, st
-        self.path = VolumeRays(m, grid, ray, st)
-        self.material = ShadedMaterial(grid, st, sh, g_max)
-        C, T = primal(m, self.path, table, st.knots, material=self.material)
-        dr.eval(C, T)
-        self.C, self.T = C, T
-        return compose_rgba(m, C, T, st.background)
-
-    def backward(self):
-        m, st = self.m, self.st
-        grad_table = dr.zeros(m.Float, dr.width(self.table))
-        dC, dT = split_grad_out(m, self.grad_out(), st.background)
-        adjoint(m, self.path, self.table, st.knots, self.C, dC, dT * self.T, grad_table,
-                material=self.material)
-        self.set_grad_in("table", grad_table)
-
-    def forward(self):
-        m, st = self.m, self.st
-        tt = self.grad_in("table")
-        if dr.width(tt) != dr.width(self.table):
-            tt = dr.zeros(m.Float, dr.width(self.table))
-        dC, dlogT = tangent(m, self.path, self.table, st.knots, tangent_table=tt,
-                            material=self.material)
-        self.set_grad_out(tangent_rgba(m, dC, dlogT, self.T, st.background))
-
-    def name(self):
-        return "dvr_shaded"
-
-
 def render_shaded_rays(volume: Volume, emission, absorption, rays: Rays, settings=None,
                        sh: "Shading | None" = None, g_max: float | None = None):
     """Differentiable (forward and reverse, w.r.t. ``emission`` Float 3R and
@@ -244,8 +190,9 @@ def render_shaded_rays(volume: Volume, emission, absorption, rays: Rays, setting
         g_max = sh.gradient_max
     if g_max is None:
         g_max = max_gradient(volume.normalized(), volume.spacing)
-    return dr.custom(ShadedRenderOp, pack_table(m, q, k), device_grid(volume, m),
-                     device_rays(rays, m), st, sh, float(g_max))
+    grid = device_grid(volume, m)
+    return dr.custom(RenderOp, grid, pack_table(m, q, k), device_rays(rays, m), st, False,
+                     ShadedMaterial(grid, st, sh, g_max))
 
 
 def render_shaded(volume: Volume, tf: TransferFunction, cameras, settings=None,

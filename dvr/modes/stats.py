@@ -21,18 +21,8 @@ import drjit as dr
 import numpy as np
 
 from ..errors import bad
-from ..march import (
-    MarchSettings,
-    Ray,
-    VolumeRays,
-    device_floats,
-    device_grid,
-    device_rays,
-    pack_table,
-    sample_s,
-    tf_lookup,
-    types,
-)
+from ..march import (MarchSettings, Ray, VolumeRays, device_floats, device_grid, device_rays,
+                     pack_table, sample_s, tf_lookup, types)
 from ..model import Rays, TransferFunction, Volume
 from ..render import cameras_list, resolve_settings, split_views
 

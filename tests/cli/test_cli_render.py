@@ -16,19 +16,7 @@ from dvr import io
 from dvr.cli import main
 from dvr.cli import render as cmd_render
 from dvr.io import save_transfer, scene_from_dict
-
-
-def _analytic_doc(**over):
-    doc = {"volume": {"analytic": "gaussian_blobs", "shape": [10, 8, 6]},
-           "transfer": {"absorption": [0.0, 0.5, 1.0], "emission": [[0, 0, 0], [1, 1, 1], [2, 2, 2]]},
-           "render": {"width": 12, "height": 10},
-           "views": {"kind": "orbit", "count": 3}}
-    for k, v in over.items():
-        if v is None:
-            doc.pop(k, None)
-        else:
-            doc[k] = v
-    return doc
+from scene_docs import make_analytic_doc
 
 
 def _dvr_render(argv):
@@ -39,7 +27,7 @@ def _small_scene(tmp_path, **over):
     import tomli_w
 
     p = tmp_path / "scene.toml"
-    p.write_text(tomli_w.dumps(_analytic_doc(**over)))
+    p.write_text(tomli_w.dumps(make_analytic_doc(**over)))
     return p
 
 
@@ -53,7 +41,7 @@ def test_dvr_render_writes_exr_and_png(tmp_path, capsys):
     names = ["view_000.exr", "view_000.png", "view_001.exr", "view_001.png"]
     assert sorted(p.name for p in out.iterdir()) == names
     assert [Path(p).name for p in printed] == names
-    doc = _analytic_doc(render={"width": 24, "height": 16}, views={"kind": "orbit", "count": 2})
+    doc = make_analytic_doc(render={"width": 24, "height": 16}, views={"kind": "orbit", "count": 2})
     expected = scene_from_dict(doc).render()
     for i in range(2):
         exr = io.read_exr(out / f"view_{i:03d}.exr")
@@ -74,7 +62,7 @@ def test_dvr_render_transfer_file_and_step(tmp_path):
     save_transfer(tmp_path / "tf.toml", tf)
     out = tmp_path / "o"
     assert _dvr_render([scene, "--out", out, "--transfer", tmp_path / "tf.toml", "--step", 0.8]) == 0
-    sc = scene_from_dict(_analytic_doc(render={"width": 12, "height": 10, "step": 0.8}))
+    sc = scene_from_dict(make_analytic_doc(render={"width": 12, "height": 10, "step": 0.8}))
     expected = sc.render(tf)
     assert len(list(out.glob("*.exr"))) == 3
     np.testing.assert_array_equal(io.read_exr(out / "view_002.exr"), expected[2])

@@ -13,17 +13,8 @@ import numpy as np
 import pytest
 
 import dvr
-from dvr.io.presets import (
-    eval_color,
-    eval_opacity,
-    from_paraview,
-    kappa_to_opacity,
-    opacity_to_kappa,
-    read_csv,
-    to_paraview,
-    write_csv,
-    write_paraview,
-)
+from dvr.io.presets import (eval_color, eval_opacity, from_paraview, kappa_to_opacity,
+                            opacity_to_kappa, read_csv, to_paraview, write_csv, write_paraview)
 
 COOL_TO_WARM = {
     "Name": "Cool to Warm", "ColorSpace": "Diverging", "NanColor": [1, 1, 0],

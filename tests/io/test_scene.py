@@ -1,4 +1,4 @@
-"""Scene files (``dvr.io``), the shipped scenes and the ``dvr render`` command."""
+"""Scene files (``dvr.io.scene``) and the shipped scenes."""
 
 from __future__ import annotations
 
@@ -10,22 +10,10 @@ import pytest
 import dvr
 from dvr.analytic import DEFAULT_BLOBS, analytic_field
 from dvr.io import Scene, load_scene, save_scene, scene_from_dict
+from scene_docs import make_analytic_doc
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENES = ROOT / "scenes"
-
-
-def _analytic_doc(**over):
-    doc = {"volume": {"analytic": "gaussian_blobs", "shape": [10, 8, 6]},
-           "transfer": {"absorption": [0.0, 0.5, 1.0], "emission": [[0, 0, 0], [1, 1, 1], [2, 2, 2]]},
-           "render": {"width": 12, "height": 10},
-           "views": {"kind": "orbit", "count": 3}}
-    for k, v in over.items():
-        if v is None:
-            doc.pop(k, None)
-        else:
-            doc[k] = v
-    return doc
 
 
 # -- shipped scenes ----------------------------------------------------------------------
@@ -75,7 +63,7 @@ def test_credits_list_the_shipped_files():
 
 # -- format --------------------------------------------------------------------------------
 def test_analytic_volume_formula_and_defaults():
-    sc = scene_from_dict(_analytic_doc())
+    sc = scene_from_dict(make_analytic_doc())
     v = sc.volume
     assert v.data.shape == (6, 8, 10)  # shape is [nx, ny, nz]
     assert v.spacing == (1.0, 1.0, 1.0) and v.origin == (0.0, 0.0, 0.0)
@@ -86,7 +74,7 @@ def test_analytic_volume_formula_and_defaults():
     assert v.data[1, 5, 3] == pytest.approx(expected, rel=1e-6)
     sph = analytic_field("sphere", (9, 9, 9), radius=0.5, softness=0.1)
     assert sph[4, 4, 4] == pytest.approx(0.5 * (1 - np.tanh(-5.0)), rel=1e-6)
-    doc = _analytic_doc(volume={"analytic": "sphere", "shape": [8, 8, 8], "radius": 0.4,
+    doc = make_analytic_doc(volume={"analytic": "sphere", "shape": [8, 8, 8], "radius": 0.4,
                                 "spacing": [2.0, 1.0, 0.5], "origin": [1.0, 2.0, 3.0],
                                 "range": [0.0, 2.0]})
     v = scene_from_dict(doc).volume
@@ -94,7 +82,7 @@ def test_analytic_volume_formula_and_defaults():
 
 
 def test_views_are_generated_and_appended_after_cameras():
-    doc = _analytic_doc(camera=[{"eye": [30.0, 4.0, 3.0]},
+    doc = make_analytic_doc(camera=[{"eye": [30.0, 4.0, 3.0]},
                                 {"eye": [4, 30, 3], "target": [1, 2, 3], "up": [0, 1, 1], "fov": 40.0},
                                 {"eye": [4, 4, 30], "up": [0, 1, 0], "projection": "orthographic",
                                  "height": 7.5}],
@@ -110,7 +98,7 @@ def test_views_are_generated_and_appended_after_cameras():
     assert all(np.linalg.norm(e) == pytest.approx(40.0) for e in eyes)
     az = [np.degrees(np.arctan2(e[1], e[0])) % 360 for e in eyes]
     np.testing.assert_allclose(az, [30, 102, 174, 246, 318], atol=1e-9)
-    fib = scene_from_dict(_analytic_doc(views={"kind": "fibonacci", "count": 6, "distance": 1.5,
+    fib = scene_from_dict(make_analytic_doc(views={"kind": "fibonacci", "count": 6, "distance": 1.5,
                                                "projection": "orthographic"}))
     assert len(fib.cameras) == 6
     assert all(np.linalg.norm(np.asarray(c.eye) - fib.volume.center) == pytest.approx(1.5 * fib.volume.diagonal)
@@ -127,7 +115,7 @@ def test_views_are_generated_and_appended_after_cameras():
     ("camera", {"fovy": 3}, "[[camera]][0]", "fovy"),
 ])
 def test_unknown_keys_name_table_key_and_valid_keys(where, patch, table, key):
-    doc = _analytic_doc(camera=[{"eye": [30.0, 4.0, 3.0]}])
+    doc = make_analytic_doc(camera=[{"eye": [30.0, 4.0, 3.0]}])
     if where == "top":
         doc.update(patch)
     elif where == "camera":
@@ -142,7 +130,7 @@ def test_unknown_keys_name_table_key_and_valid_keys(where, patch, table, key):
 
 
 def test_unknown_transfer_key():
-    doc = _analytic_doc()
+    doc = make_analytic_doc()
     doc["transfer"]["absorbtion"] = [0, 1, 2]
     with pytest.raises(ValueError, match=r"\[transfer\].*absorbtion"):
         scene_from_dict(doc)
@@ -172,16 +160,16 @@ def test_invalid_values():
         ({"volume": None}, r"\[volume\] table"),
     ]
     for patch, pattern in bad:
-        doc = _analytic_doc(**patch)
+        doc = make_analytic_doc(**patch)
         with pytest.raises(ValueError, match=pattern):
             scene_from_dict(doc)
 
 
 def test_zero_size_image_and_no_cameras_raise():
     with pytest.raises(ValueError, match=r"scene_from_dict\(\).*\[render\]\.width.*>= 1"):
-        scene_from_dict(_analytic_doc(render={"width": 0, "height": 0}))
+        scene_from_dict(make_analytic_doc(render={"width": 0, "height": 0}))
     with pytest.raises(ValueError, match=r"at least one view"):
-        scene_from_dict(_analytic_doc(views=None))
+        scene_from_dict(make_analytic_doc(views=None))
 
 
 def test_missing_files_raise_file_not_found(tmp_path):
@@ -213,19 +201,19 @@ def test_relative_volume_path_and_save_round_trip(tmp_path):
 
 
 def test_render_view_matches_render_with_jitter():
-    sc = scene_from_dict(_analytic_doc(render={"width": 12, "height": 10, "jitter_seed": 4,
+    sc = scene_from_dict(make_analytic_doc(render={"width": 12, "height": 10, "jitter_seed": 4,
                                                "step": 0.9}))
     all_views = sc.render()
     for i in range(3):
         np.testing.assert_array_equal(sc.render_view(i), all_views[i])
-    plain = scene_from_dict(_analytic_doc(render={"width": 12, "height": 10, "step": 0.9}))
+    plain = scene_from_dict(make_analytic_doc(render={"width": 12, "height": 10, "step": 0.9}))
     assert not np.array_equal(sc.render_view(0), plain.render_view(0))  # jitter is on
     with pytest.raises(ValueError, match=r"Scene\.render_view\(\).*'index'"):
         sc.render_view(3)
 
 
 def test_scene_render_without_transfer_raises():
-    sc = scene_from_dict(_analytic_doc(transfer=None))
+    sc = scene_from_dict(make_analytic_doc(transfer=None))
     assert sc.transfer is None
     with pytest.raises(ValueError, match=r"Scene\.render\(\).*'transfer'"):
         sc.render()

@@ -56,9 +56,21 @@ def test_order_matters():
 
 
 def test_ray_caster_step_is_the_over_operator():
-    """One EA step of opacity α = 1 − e^{−κδ} and colour q/κ is ``over`` with that α."""
+    """dvr's render of one step through a slab of constant κ and q in front of the
+    background 0.9·red equals ``over`` of the step's opacity α = 1 − e^{−κδ} and colour
+    q/κ over red of opacity 0.9 (theory §7: RGB = C + T·background is the over
+    operator with an opaque back layer)."""
+    import dvr
+
     kappa, delta, q = 0.7, 0.5, np.array([0.2, 0.4, 0.6])
-    alpha = 1 - np.exp(-kappa * delta)
-    c, a = over(q / kappa, alpha, RED, 0.9)
-    C_ea = q * (1 - np.exp(-kappa * delta)) / kappa + (1 - alpha) * 0.9 * np.array(RED)
-    np.testing.assert_allclose(c, C_ea, rtol=1e-12)
+    vol = dvr.Volume(np.zeros((2, 2, 2), np.float32), spacing=(1.0, 1.0, delta / 2),
+                     value_range=(0.0, 1.0))
+    cam = dvr.Camera((1.0, 1.0, 5.0), (1.0, 1.0, 0.0), up=(0, 1, 0), width=2, height_px=2,
+                     projection="orthographic", height=1.0)
+    tf = dvr.TransferFunction.constant(q, kappa)
+    img = dvr.render(vol, tf, cam, step=100.0, background=0.9 * np.array(RED))  # one step
+    c, a = over(q / kappa, 1 - np.exp(-kappa * delta), RED, 0.9)
+    np.testing.assert_allclose(img[..., :3], np.broadcast_to(c, (2, 2, 3)), rtol=1e-6)
+    # alpha: the render's own (the slab alone), over's includes the opaque back layer
+    np.testing.assert_allclose(img[..., 3], 1 - np.exp(-kappa * delta), rtol=1e-6)
+    assert a == pytest.approx(1 - np.exp(-kappa * delta) * (1 - 0.9))

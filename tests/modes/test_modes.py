@@ -222,7 +222,7 @@ def test_shaded_without_lighting_is_ea(scene):
 
 @pytest.mark.parametrize("p", [0.0, 0.8])
 def test_shaded_tf_gradient_matches_finite_differences(p):
-    """Reverse (replay) and forward mode of ShadedRenderOp vs float64 central
+    """Reverse (replay) and forward mode of shaded EA (RenderOp + ShadedMaterial) vs float64 central
     differences (h = 1e-6) of Σ w·RGBA over every emission and absorption knot."""
     vol = blob_volume(8, size=8.0)
     R = 6

@@ -16,12 +16,8 @@ from dvr.analytic import blob_transfer, blob_volume, ortho_view, sharp_transfer
 from dvr.march import types
 from dvr.model import Rays, RenderSettings
 from dvr.modes import render_mode
-from dvr.modes.preintegration import (
-    error_curve,
-    preintegrate,
-    render_preintegrated_rays,
-    steps_for_error,
-)
+from dvr.modes.preintegration import (error_curve, preintegrate, render_preintegrated_rays,
+                                      steps_for_error)
 
 
 def rmse(a, b) -> float:

@@ -1,0 +1,89 @@
+"""The solvers recover the TF of the tiny scene (``tests/fit/conftest.py``).
+
+Stated tolerances (histogram-weighted relative L2 TF error, ``fit.metrics.tf_error``):
+LM and GN without the prior recover the TF exactly up to float32 round-off (< 1e-4);
+with the default tie-breaker prior LM stays within 1e-3; BFGS (first-order curvature from
+gradients only) stalls early (< 0.3, held-out PSNR > 35 dB); Adam (DiffDVR protocol, 200
+iterations, L1 + 0.4 × RGB smoothness, random start) only has to reduce its loss and get
+κ within 0.2 (its prior biases q). The three Jacobian paths and LM-JAX take the same
+steps; the compressed normal equations are the Gauss–Newton model of the full residuals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fit.driver import fit
+from fit.model import DrjitModel
+
+@pytest.mark.parametrize("solver", ["lm", "gn"])
+def test_second_order_recovers_exactly(exact_problem, solver, tf_err):
+    problem = exact_problem
+    res = fit(problem, solver, progress=False)
+    e = tf_err(res, problem)
+    assert e["kappa"] < 1e-4 and e["q"] < 1e-4, e
+    assert res.status in ("converged", "stalled")
+    assert res.history[-1]["heldout_psnr"] > 80
+    # one primal render + one Jacobian replay per iteration, nothing else
+    assert res.renderer_calls["jacobian"] == res.iterations
+    assert res.renderer_calls["adjoint"] == 0 and res.renderer_calls["jvp"] == 0
+
+
+def test_lm_with_default_prior(problem, tf_err):
+    assert problem.smoothness == 1e-12
+    res = fit(problem, "lm", progress=False)
+    e = tf_err(res, problem)
+    assert e["kappa"] < 1e-3 and e["q"] < 1e-3, e
+
+
+def test_bfgs_recovers_roughly(problem, tf_err):
+    res = fit(problem, "bfgs", max_steps=400, progress=False)
+    e = tf_err(res, problem)
+    assert e["kappa"] < 0.3 and e["q"] < 0.3, e
+    assert res.history[-1]["heldout_psnr"] > 35
+    assert res.renderer_calls["adjoint"] > 0
+
+
+def test_adam_baseline_descends(problem, tf_err):
+    res = fit(problem, "adam", seed=3, progress=False)
+    assert res.iterations == 200
+    losses = [h["loss"] for h in res.history]
+    assert losses[-1] < 0.5 * losses[0]
+    assert tf_err(res, problem)["kappa"] < 0.2
+    again = fit(problem, "adam", seed=3, max_steps=5, progress=False)
+    assert np.allclose([h["loss"] for h in again.history], losses[:5], rtol=1e-4)  # seeded
+
+
+def test_jacobian_paths_agree(problem):
+    """compressed / full / bridge Jacobians give the same LM iterates."""
+    runs = {j: fit(problem, "lm", max_steps=4, jacobian=j, progress=False, trace_heldout=False)
+            for j in ("compressed", "full", "bridge")}
+    ref = np.array([h["loss"] for h in runs["compressed"].history])
+    for j in ("full", "bridge"):
+        assert np.allclose([h["loss"] for h in runs[j].history], ref, rtol=1e-3), j
+
+
+def test_compressed_model_is_the_gauss_newton_model(problem):
+    z = problem.params.flat_z()
+    y = problem.params.y_of(z).astype(np.float32) + 0.2 * np.random.default_rng(0).standard_normal(
+        problem.n_params).astype(np.float32)
+    mc, mf = DrjitModel(problem, z, "compressed"), DrjitModel(problem, z, "full")
+    rc, Jc = mc.compressed(y)
+    r, JT = mf.residual_full(y).astype(np.float64), mf.jacobian_T(y).astype(np.float64)
+    assert np.isclose(np.linalg.norm(rc), np.linalg.norm(r), rtol=1e-5)
+    for seed in range(3):
+        d = np.random.default_rng(seed).standard_normal(problem.n_params) * 0.05
+        assert np.isclose(np.linalg.norm(Jc @ d + rc), np.linalg.norm(JT.T @ d + r), rtol=1e-5)
+    # the full Jacobian against central differences of the residual
+    j = 5
+    h = 1e-2
+    e = np.zeros(problem.n_params, np.float32)
+    e[j] = h
+    fd = (mf.residual_full(y + e).astype(np.float64) - mf.residual_full(y - e)) / (2 * h)
+    assert np.allclose(fd, JT[j], atol=2e-3 * np.abs(JT[j]).max())
+
+
+def test_lm_jax_matches_lm(problem):
+    a = fit(problem, "lm", max_steps=3, progress=False, trace_heldout=False)
+    b = fit(problem, "lm_jax", max_steps=3, progress=False, trace_heldout=False)
+    assert np.allclose([h["loss"] for h in a.history], [h["loss"] for h in b.history], rtol=1e-3)
