@@ -100,6 +100,19 @@ def fingerprint(problem: FitProblem, solver: str, init: str, seed: int, jacobian
     return h.hexdigest()
 
 
+def loss_trend(history: list, n: int = 5) -> str:
+    """The loss's mean relative change per iteration over the last ``n`` iterations of
+    ``history`` (dicts with ``loss``), e.g. ``"-12%/it"``; ``"-"`` before two finite
+    positive losses. The progress bar shows it instead of an ETA where the stopping
+    iteration is not known in advance."""
+    ls = [h["loss"] for h in history[-(n + 1):]
+          if h.get("loss") is not None and np.isfinite(h["loss"]) and h["loss"] > 0]
+    if len(ls) < 2:
+        return "-"
+    rate = (ls[-1] / ls[0]) ** (1.0 / (len(ls) - 1)) - 1.0
+    return f"{100 * rate:+.2g}%/it"
+
+
 def _validate(problem, solver, max_steps, rtol, atol, time_budget, init):
     if solver not in SOLVERS:
         raise bad("fit", "solver", solver, f"one of {list(SOLVERS)}")
@@ -266,15 +279,18 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
         arrays.update({f"state_{i:03d}": a for i, a in enumerate(st)})
         save_checkpoint(ck_path, meta, arrays)
 
-    flag = {"stop": False}
+    flag = {"stop": False, "abort": False}
     stall = {"ref": best["loss"], "it": it0}
     status, message = "max_steps", ""
     it = it0
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=max_steps, initial=min(it0, max_steps), desc=f"fit {solver}",
-                   unit="it", dynamic_ncols=True, file=sys.stderr)
+        # a total (and so an ETA) only where the run will take every one of max_steps:
+        # a solver that stops on its tolerances or a time budget usually stops earlier
+        known = not runner.stops_on_tolerance and time_budget is None
+        bar = tqdm(total=max_steps if known else None, initial=min(it0, max_steps),
+                   desc=f"fit {solver}", unit="it", dynamic_ncols=True, file=sys.stderr)
     t_call = time.perf_counter()
     try:
         with sigint_to_flag(flag):
@@ -297,7 +313,7 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
                 history.append(rec)
                 if bar is not None:
                     bar.update(1)
-                    post = {"loss": f"{loss_y:.4g}"}
+                    post = {"loss": f"{loss_y:.4g}", "trend": loss_trend(history)}
                     if hp is not None:
                         post["heldout_psnr"] = f"{hp:.2f}"
                     bar.set_postfix(post)
@@ -321,8 +337,8 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
                 if time_budget is not None and time.perf_counter() - t_call > time_budget:
                     status = "time_budget"
                     break
-    except BaseException as e:  # noqa: BLE001 - Ctrl-C through JAX shows up wrapped
-        if not is_interrupt(e):
+    except BaseException as e:  # noqa: BLE001 - Ctrl-C through Dr.Jit/JAX shows up wrapped
+        if not (flag["abort"] or is_interrupt(e)):
             raise
         status = "interrupted"
     finally:

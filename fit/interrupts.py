@@ -1,8 +1,25 @@
-"""Ctrl-C during a fit: the first stops after the current iteration, the second at once.
+"""Ctrl-C (SIGINT) during a command and a fit: nothing lost, nothing half-written.
 
-:func:`sigint_to_flag` installs a SIGINT handler for a block (main thread only);
-:func:`is_interrupt` recognises a KeyboardInterrupt also when it surfaced wrapped in an
-exception of a JAX callback.
+One handler per process (main thread only) with a *mode* that the code switches as a
+command goes on, and a count of the presses:
+
+- ``"raise"`` (:func:`sigint_policy`, what ``dvr`` runs every command under): every press
+  raises ``KeyboardInterrupt``, as Python's own handler does, and is counted, so that an
+  interrupt that a library wrapped in another exception (Dr.Jit wraps it in a
+  ``RuntimeError``, JAX's ``pure_callback`` in an ``XlaRuntimeError`` whose text may no
+  longer say ``KeyboardInterrupt``) is still recognised (:func:`is_interrupt`, and
+  :attr:`Sigint.presses`).
+- ``"flag"`` (:func:`sigint_to_flag`, the fit loop): the first press sets
+  ``flag['stop']`` (the loop stops after the current iteration); the second and later ones
+  set ``flag['abort']`` and raise ``KeyboardInterrupt`` at once. The driver treats *any*
+  exception once ``flag['abort']`` is set as that interrupt, however it was wrapped.
+- ``"defer"`` (:func:`sigint_deferred`, writing a result): presses are counted and
+  announced, nothing is raised, so a result is never half-written; the caller exits
+  with status 130 afterwards.
+
+When a :func:`sigint_to_flag` block ends inside a :func:`sigint_policy` block, the mode
+becomes ``"defer"`` (not ``"raise"``): from then on a result exists, and the code that
+saves and writes it may not be interrupted.
 """
 
 from __future__ import annotations
@@ -12,39 +29,109 @@ import sys
 import threading
 from contextlib import contextmanager
 
-__all__ = ["sigint_to_flag", "is_interrupt"]
+__all__ = ["Sigint", "sigint_policy", "sigint_to_flag", "sigint_deferred", "is_interrupt"]
+
+_STOP_NOTE = "[fit] Ctrl-C: stopping after this iteration (again to stop at once)"
+_ABORT_NOTE = "[fit] Ctrl-C: stopping now; writing the best result"
+_DEFER_NOTE = "[fit] Ctrl-C: writing the result first; exit status 130 follows"
+
+
+class Sigint:
+    """The SIGINT handler of this module: a mode (module docstring) and the presses
+    seen since it was installed; ``deferred``: those of them that came in ``"defer"``
+    mode (the caller exits with status 130 when it is > 0)."""
+
+    def __init__(self, mode: str = "raise"):
+        self.mode = mode
+        self.flag: dict | None = None
+        self.presses = 0
+        self.deferred = 0
+
+    def __call__(self, signum, frame):
+        self.presses += 1
+        if self.mode == "defer":
+            self.deferred += 1
+            if self.deferred == 1:
+                print("\n" + _DEFER_NOTE, file=sys.stderr, flush=True)
+            return
+        if self.mode == "flag":
+            flag = self.flag
+            if not flag.get("stop"):
+                flag["stop"] = True
+                print("\n" + _STOP_NOTE, file=sys.stderr, flush=True)
+                return
+            first_abort = not flag.get("abort")
+            flag["abort"] = True
+            if first_abort:
+                print("\n" + _ABORT_NOTE, file=sys.stderr, flush=True)
+        raise KeyboardInterrupt
+
+
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+def _current() -> Sigint | None:
+    h = signal.getsignal(signal.SIGINT)
+    return h if isinstance(h, Sigint) else None
 
 
 @contextmanager
-def sigint_to_flag(flag: dict):
-    """First Ctrl-C sets ``flag['stop']`` (the loop stops after the iteration); a second
-    one raises KeyboardInterrupt at once."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
+def _mode(mode: str, flag: dict | None = None, after: str | None = None):
+    """Run the block in ``mode``; at the end the enclosing handler's mode is restored
+    (or set to ``after``), or the previous handler put back if there was none of ours."""
+    if not _main_thread():  # signals reach the main thread only
+        yield None
         return
-    prev = signal.getsignal(signal.SIGINT)
-
-    def handler(signum, frame):
-        if flag.get("stop"):
-            raise KeyboardInterrupt
-        flag["stop"] = True
-        print("\n[fit] Ctrl-C: stopping after this iteration (again to stop at once)",
-              file=sys.stderr, flush=True)
-
-    signal.signal(signal.SIGINT, handler)
+    h = _current()
+    if h is None:
+        prev = signal.getsignal(signal.SIGINT)
+        h = Sigint(mode)
+        h.flag = flag
+        signal.signal(signal.SIGINT, h)
+        try:
+            yield h
+        finally:
+            signal.signal(signal.SIGINT, prev if prev is not None else signal.default_int_handler)
+        return
+    saved = (h.mode, h.flag)
+    h.mode, h.flag = mode, flag
     try:
-        yield
+        yield h
     finally:
-        signal.signal(signal.SIGINT, prev)
+        h.mode, h.flag = (after, None) if after is not None else saved
+
+
+def sigint_policy():
+    """Context manager for a whole command: Ctrl-C raises ``KeyboardInterrupt`` (and is
+    counted, :class:`Sigint`); yields the handler (None outside the main thread)."""
+    return _mode("raise")
+
+
+def sigint_deferred():
+    """Context manager for writing a result: Ctrl-C is counted and announced, never
+    raised (the handler's ``deferred`` says how often it was pressed)."""
+    return _mode("defer")
+
+
+def sigint_to_flag(flag: dict):
+    """Context manager for the fit loop: the first Ctrl-C sets ``flag['stop']`` (stop
+    after the iteration); a second one sets ``flag['abort']`` and raises
+    ``KeyboardInterrupt`` at once. Inside :func:`sigint_policy` the mode is ``"defer"``
+    after the block (module docstring); alone, the previous handler is restored."""
+    flag.setdefault("stop", False)
+    flag.setdefault("abort", False)
+    return _mode("flag", flag, after="defer")
 
 
 def is_interrupt(e: BaseException) -> bool:
-    """A KeyboardInterrupt, or one that surfaced through a JAX callback."""
-    if isinstance(e, KeyboardInterrupt):
-        return True
+    """A KeyboardInterrupt, or an exception that one caused (Dr.Jit and JAX wrap it):
+    found in the ``__cause__``/``__context__`` chain by type or by its name in the text.
+    A wrapper may drop both (JAX's callback errors can): the fit loop therefore also
+    treats any exception after ``flag['abort']`` as the interrupt (:func:`sigint_to_flag`)."""
     seen = 0
-    while e is not None and seen < 10:
-        if isinstance(e, KeyboardInterrupt) or "KeyboardInterrupt" in str(e)[:2000]:
+    while e is not None and seen < 20:
+        if isinstance(e, KeyboardInterrupt) or "KeyboardInterrupt" in str(e)[:4000]:
             return True
         e = e.__cause__ or e.__context__
         seen += 1
