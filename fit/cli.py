@@ -10,14 +10,25 @@ out of the fit for validation.
 
 Writes ``RUN_DIR/transfer.toml``, ``metrics.json``, ``fit_tf.png``, ``fit_loss.png``,
 ``views/*.png``, ``fitted/*.exr`` (``fit.report``) and ``checkpoint.npz`` after every
-iteration; ``--resume`` continues from it. Ctrl-C stops after the current iteration (a
-second one at once), writes the best result and exits with status 130. Prints the run
-folder at the end.
+iteration; ``--resume`` continues from it.
+
+The run folder (``fit.rundir``): a folder that holds anything is refused unless
+``--resume`` (continue the run in it; the checkpoint must be of the same problem) or
+``--overwrite`` (start again: the files a fit writes there are removed first, others
+stay). The report is written into a temporary folder inside RUN_DIR and moved into place
+at the end, ``metrics.json`` last, so a crash never leaves half a report.
+
+Ctrl-C (``fit.interrupts``): before the first iteration it stops at once (nothing was
+computed, nothing is written); during the fit the first stops after the current
+iteration and a second one at once; either way the best result is written and the exit
+status is 130. Ctrl-C while the result is written only makes the exit status 130. Prints
+the run folder at the end.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -27,41 +38,86 @@ _F = "dvr fit"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the ``dvr fit`` arguments to ``parser`` and return it."""
+    """Add the ``dvr fit`` arguments to ``parser`` and return it. Help texts say the
+    default in words where it is not a plain value (``dvr.cli`` appends plain ones)."""
     from .runners import DEFAULTS, SOLVERS
 
     a = parser.add_argument
     a("scene", help="scene file (.toml)")
-    a("--out", required=True, metavar="RUN_DIR", help="run folder (created)")
+    a("--out", required=True, metavar="RUN_DIR",
+      help="run folder: new or empty (created), or the one to --resume or --overwrite")
     a("--targets", metavar="DIR", help="target views view_000.exr ... (default: render them "
                                        "from the scene's transfer function, a synthetic study)")
     a("--solver", choices=SOLVERS, default="lm",
-      help="lm (Levenberg-Marquardt, default), gn (Gauss-Newton), bfgs, adam (DiffDVR "
+      help="lm (Levenberg-Marquardt), gn (Gauss-Newton), bfgs, adam (DiffDVR "
            "baseline), lm_jax (LM on the pure-JAX renderer)")
     a("--init", choices=("flat", "scene"), default="flat",
-      help="start: flat (default) or the scene's [transfer] (adam: random normal from --seed)")
-    a("--knots", type=int, default=64, metavar="R", help="TF knots to fit (default 64)")
+      help="start: flat or the scene's [transfer] (adam: random normal from --seed)")
+    a("--knots", type=int, default=64, metavar="R", help="TF knots to fit")
     a("--max-steps", type=int, metavar="N",
       help="iterations (default: " + ", ".join(f"{k} {v['max_steps']}" for k, v in DEFAULTS.items()) + ")")
-    a("--time-budget", type=float, metavar="S", help="stop after S seconds")
-    a("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
-    a("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.npz")
+    a("--time-budget", type=float, metavar="S", help="stop after S seconds (default: no limit)")
+    a("--seed", type=int, default=0, metavar="N", help="random seed")
+    a("--resume", action="store_true",
+      help="continue the run in RUN_DIR from its checkpoint.npz (of the same problem)")
+    a("--overwrite", action="store_true",
+      help="start again in a RUN_DIR that holds a run: the files a fit writes there are "
+           "removed first (other files stay)")
     a("--smoothness", type=float, default=1e-12, metavar="LAMBDA",
-      help="weight of the squared-first-difference prior on q and κ (default 1e-12, a "
-           "tie-breaker for rarely sampled knots; 0: off)")
+      help="weight of the squared-first-difference prior on q and κ (a tie-breaker for "
+           "rarely sampled knots; 0: off)")
     a("--heldout", type=int, metavar="K",
-      help="held-out views (synthetic: K extra orbit views, default 4; --targets: the last "
-           "K target views, default 2)")
+      help="held-out views (default: synthetic: K = 4 extra orbit views; --targets: the "
+           "last K = 2 target views)")
     a("--views", choices=("scene", "fibonacci"), default="scene",
-      help="training views: the scene's (default) or --n-views on a Fibonacci sphere (synthetic only)")
-    a("--n-views", type=int, metavar="V", help="number of Fibonacci views (default: the scene's count)")
-    a("--rtol", type=float, help="relative tolerance of the stopping test")
-    a("--atol", type=float, help="absolute tolerance of the stopping test")
+      help="training views: the scene's or --n-views on a Fibonacci sphere (synthetic only)")
+    a("--n-views", type=int, metavar="V",
+      help="number of Fibonacci views, >= 1 (default: the scene's count)")
+    a("--rtol", type=float,
+      help="relative tolerance of the stopping test, >= 0 (default: " +
+           ", ".join(f"{k} {v['rtol']:g}" for k, v in DEFAULTS.items()) + ")")
+    a("--atol", type=float,
+      help="absolute tolerance of the stopping test, >= 0 (default: " +
+           ", ".join(f"{k} {v['atol']:g}" for k, v in DEFAULTS.items()) + ")")
     a("--jacobian", choices=("compressed", "full", "bridge"), default="compressed",
-      help="LM/GN Jacobian path (default compressed; see docs/fitting.md)")
+      help="LM/GN Jacobian path (see docs/fitting.md)")
+    a("--max-steps-per-ray", type=int, metavar="N",
+      help="refuse a step so small that a ray takes more than N steps (default: the "
+           "scene's, 1000000)")
     a("--no-progress", action="store_true", help="no progress bar")
     a("--no-images", action="store_true", help="skip the per-view PNG/EXR images")
     return parser
+
+
+def _number(flag, v, *, kind=float, low=0.0, strict=False, what=None):
+    """``v`` unless it is not a finite number above ``low`` (``strict``) or at least
+    ``low``; None passes (an option not given)."""
+    if v is None:
+        return None
+    ok = isinstance(v, (int, float)) and math.isfinite(v) and (v > low if strict else v >= low)
+    if not ok:
+        op = ">" if strict else ">="
+        raise bad(_F, flag, v, what or (f"an integer {op} {low:g}" if kind is int
+                                        else f"a finite number {op} {low:g}"))
+    return v
+
+
+def check_arguments(args) -> None:
+    """Validate the numbers of parsed ``args`` (before anything is read or rendered)."""
+    if args.knots is None or args.knots < 2:
+        raise bad(_F, "--knots", args.knots, "an integer R >= 2")
+    _number("--max-steps", args.max_steps, kind=int, low=1)
+    _number("--time-budget", args.time_budget, strict=True, what="seconds > 0")
+    _number("--smoothness", args.smoothness, what="a finite weight >= 0")
+    _number("--heldout", args.heldout, kind=int)
+    _number("--n-views", args.n_views, kind=int, low=1,
+            what="an integer >= 1 (views on the Fibonacci sphere)")
+    _number("--rtol", args.rtol, what="a finite tolerance >= 0")
+    _number("--atol", args.atol, what="a finite tolerance >= 0")
+    _number("--max-steps-per-ray", args.max_steps_per_ray, kind=int, low=1)
+    if args.n_views is not None and args.views != "fibonacci":
+        raise bad(_F, "--n-views", args.n_views, "only with --views fibonacci (the scene's "
+                                                 "views are as many as its cameras)")
 
 
 def build_problem(args):
@@ -71,17 +127,10 @@ def build_problem(args):
 
     from .problem import FitProblem
 
-    if args.knots is None or args.knots < 2:
-        raise bad(_F, "--knots", args.knots, "an integer R >= 2")
-    if args.max_steps is not None and args.max_steps < 1:
-        raise bad(_F, "--max-steps", args.max_steps, "an integer >= 1")
-    if args.time_budget is not None and not args.time_budget > 0:
-        raise bad(_F, "--time-budget", args.time_budget, "seconds > 0")
-    if args.smoothness < 0:
-        raise bad(_F, "--smoothness", args.smoothness, "a weight >= 0")
-    if args.heldout is not None and args.heldout < 0:
-        raise bad(_F, "--heldout", args.heldout, "an integer >= 0")
+    check_arguments(args)
     scene = load_scene(args.scene)
+    if args.max_steps_per_ray is not None:
+        scene.settings = scene.settings.with_(max_steps_per_ray=int(args.max_steps_per_ray))
     if args.targets is not None and args.views != "scene":
         raise bad(_F, "--views", args.views, "'scene' with --targets (the targets belong to the scene's cameras)")
     if args.init == "scene" and scene.transfer is None:
@@ -94,44 +143,57 @@ def build_problem(args):
                                  smoothness=args.smoothness)
 
 
+def _targets_inside(args, out: Path) -> bool:
+    """``--targets`` is a folder of this run folder that ``--overwrite`` would clear."""
+    if args.targets is None:
+        return False
+    t, o = Path(args.targets).resolve(), out.resolve()
+    return t.parent == o and t.name in ("targets", "fitted")
+
+
 def run(args, callback=None) -> int:
-    """Run ``dvr fit`` for parsed ``args``; 0 when done, 130 when interrupted."""
+    """Run ``dvr fit`` for parsed ``args``: 0 when done, 130 when interrupted (module
+    docstring). Bad input raises (``dvr.cli`` turns it into a message and exit 2)."""
+    from .checkpoint import CHECKPOINT_NAME
     from .driver import fit
+    from .interrupts import sigint_deferred, sigint_policy
     from .report import write_report
+    from .rundir import FIT_OWNED, FIT_REPORT, claim, clear, publish, staging
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise bad(_F, "--out", str(out), "a folder (it is a file)")
-    problem = build_problem(args)
-    out.mkdir(parents=True, exist_ok=True)
-    result = fit(problem, args.solver, init=args.init, seed=args.seed, max_steps=args.max_steps,
-                 time_budget=args.time_budget, rtol=args.rtol, atol=args.atol, run_dir=out,
-                 resume=args.resume, callback=callback, progress=not args.no_progress,
-                 jacobian=args.jacobian)
-    m = write_report(out, result, images=not args.no_images,
-                     extra={"scene": str(args.scene), "targets": args.targets})
-    line = (f"[fit] {result.solver}: {result.iterations} iterations ({result.status}), "
-            f"loss {result.best_loss:.4g}")
-    if m.get("heldout"):
-        line += f", held-out PSNR {m['heldout']['psnr']:.2f} dB"
-    if m.get("tf_error"):
-        line += f", TF error κ {m['tf_error']['kappa']:.3g} q {m['tf_error']['q']:.3g}"
-    print(line, file=sys.stderr)
-    print(out)
-    return 130 if result.status == "interrupted" else 0
-
-
-def main(argv=None) -> int:
-    """Stand-alone entry (``python -m fit.cli``), same behaviour as ``dvr fit``."""
-    p = argparse.ArgumentParser(prog="dvr fit", description=__doc__.splitlines()[0])
-    add_arguments(p)
-    args = p.parse_args(argv)
-    try:
-        return run(args)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"dvr fit: error: {e}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    check_arguments(args)
+    out = claim(_F, "--out", args.out, FIT_OWNED, overwrite=args.overwrite,
+                resume=args.resume, resume_file=CHECKPOINT_NAME)
+    if args.overwrite and _targets_inside(args, out):
+        raise bad(_F, "--overwrite", True, f"a run folder other than the one --targets "
+                                           f"{args.targets!r} lies in (it would be removed)")
+    with sigint_policy() as sig:
+        problem = build_problem(args)
+        if args.overwrite:
+            clear(out, FIT_OWNED)
+        created = not out.exists()
+        out.mkdir(parents=True, exist_ok=True)
+        try:
+            result = fit(problem, args.solver, init=args.init, seed=args.seed,
+                         max_steps=args.max_steps, time_budget=args.time_budget,
+                         rtol=args.rtol, atol=args.atol, run_dir=out, resume=args.resume,
+                         callback=callback, progress=not args.no_progress,
+                         jacobian=args.jacobian)
+        except BaseException:
+            if created and not any(out.iterdir()):
+                out.rmdir()  # interrupted or failed before the first checkpoint
+            raise
+        with sigint_deferred():  # nothing interrupts writing the result
+            with staging(out, FIT_REPORT) as stage:
+                m = write_report(stage, result, images=not args.no_images,
+                                 extra={"scene": str(args.scene), "targets": args.targets})
+                publish(stage, out, FIT_REPORT, last=("metrics.json",))
+            line = (f"[fit] {result.solver}: {result.iterations} iterations ({result.status}), "
+                    f"loss {result.best_loss:.4g}")
+            if m.get("heldout"):
+                line += f", held-out PSNR {m['heldout']['psnr']:.2f} dB"
+            if m.get("tf_error"):
+                line += f", TF error κ {m['tf_error']['kappa']:.3g} q {m['tf_error']['q']:.3g}"
+            print(line, file=sys.stderr)
+            print(out)
+    late = sig is not None and sig.deferred > 0
+    return 130 if result.status == "interrupted" or late else 0

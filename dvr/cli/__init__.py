@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 COMMANDS = {
@@ -46,11 +47,25 @@ def error_message(e: BaseException) -> str:
     if isinstance(e, MemoryError):
         return f"out of memory ({e or 'the arrays of this run do not fit'}); use fewer or smaller views"
     if isinstance(e, OSError) and e.filename is not None and not str(e).startswith(("load", "read")):
-        return f"{e.strerror or e} : {e.filename}"
-    return str(e)
+        return f"{e.filename}: {e.strerror or e}"
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+def _parser(name: str, help_text: str) -> argparse.ArgumentParser:
+    from .args import HelpFormatter
+
+    return argparse.ArgumentParser(prog=f"dvr {name}", description=help_text,
+                                   formatter_class=HelpFormatter)
 
 
 def main(argv=None) -> int:
+    """Run ``dvr`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status.
+
+    Every command runs under ``fit.interrupts.sigint_policy``: Ctrl-C exits with 130, also
+    when a library wrapped the ``KeyboardInterrupt`` (Dr.Jit and JAX do). Called as the
+    program (``argv`` None), a Ctrl-C after the command has finished (while Python shuts
+    down) is ignored, so it cannot turn the exit status into a kill by SIGINT."""
+    program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "--version"):
         if argv and argv[0] == "--version":
@@ -63,18 +78,28 @@ def main(argv=None) -> int:
         _top_parser().parse_args(argv[:1])  # prints the valid commands and exits 2
     module, help_text = COMMANDS[name]
     mod = importlib.import_module(module)
-    p = argparse.ArgumentParser(prog=f"dvr {name}", description=help_text,
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = _parser(name, help_text)
     mod.add_arguments(p)
     args = p.parse_args(argv[1:])
-    try:
-        return int(mod.run(args) or 0)
-    except (ValueError, OSError, MemoryError) as e:
-        print(f"dvr {name}: error: {error_message(e)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"dvr {name}: interrupted", file=sys.stderr)
-        return 130
+    from fit.interrupts import is_interrupt, sigint_policy
+
+    if program:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # what is left once the command ends
+    with sigint_policy() as sig:
+        pressed = (lambda: sig is not None and sig.presses > 0)
+        try:
+            return int(mod.run(args) or 0)
+        except (ValueError, OSError, MemoryError) as e:
+            if pressed():
+                print(f"dvr {name}: interrupted", file=sys.stderr)
+                return 130
+            print(f"dvr {name}: error: {error_message(e)}", file=sys.stderr)
+            return 2
+        except (KeyboardInterrupt, RuntimeError) as e:  # RuntimeError: Dr.Jit/JAX-wrapped
+            if not (isinstance(e, KeyboardInterrupt) or pressed() or is_interrupt(e)):
+                raise
+            print(f"dvr {name}: interrupted", file=sys.stderr)
+            return 130
 
 
 if __name__ == "__main__":

@@ -1,11 +1,34 @@
 """Argument helpers shared by the ``dvr`` subcommands: checks that name the flag, the
-value given and what is valid (``dvr.errors.bad``)."""
+value given and what is valid (``dvr.errors.bad``), the output-folder check
+(:func:`writable_dir`, from :mod:`fit.rundir`, which ``dvr fit`` uses too) and the help
+formatter that shows every default."""
 
 from __future__ import annotations
 
+import argparse
 import math
 
+from fit.rundir import writable_dir
+
 from ..errors import bad
+
+__all__ = ["positive", "nonnegative", "transfer_argument", "writable_dir", "HelpFormatter"]
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` with each option's default: ``(default: X)`` is appended where X is a
+    value; an option whose default is None (not set) or whose help already says its
+    default in words is shown as written (its help says what happens without it)."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        if ("default" in h or action.required or action.default is None
+                or action.default is False or action.default is argparse.SUPPRESS):
+            return h
+        if not action.option_strings and action.nargs not in (argparse.OPTIONAL,
+                                                              argparse.ZERO_OR_MORE):
+            return h
+        return h + " (default: %(default)s)"
 
 
 def positive(cmd: str, flag: str, value, kind=float):
@@ -36,4 +59,4 @@ def transfer_argument(parser) -> None:
     parser.add_argument("--transfer", metavar="FILE",
                         help="transfer function replacing the scene's: a TOML file with a "
                              "[transfer] table, a ParaView preset (.json) or CSV control "
-                             "points (.csv)")
+                             "points (.csv) (default: the scene's [transfer])")

@@ -22,7 +22,7 @@ def add_arguments(p):
     p.add_argument("--width", type=int, default=48, metavar="W", help="image width for the check")
     p.add_argument("--height", type=int, default=48, metavar="H", help="image height for the check")
     p.add_argument("--seed", type=int, default=0, help="seed of the loss weights and tangents")
-    p.add_argument("--json", metavar="FILE", help="also write the rows to this JSON file")
+    p.add_argument("--json", metavar="FILE", help="also write the rows to this JSON file (default: none)")
     p.add_argument("--image-tol", type=float, default=Tolerances.image, metavar="TOL",
                    help="max |Dr.Jit - JAX| / max radiance")
     p.add_argument("--cosine-min", type=float, default=Tolerances.cosine, metavar="C",

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 
 from ..io import load_scene
-from .args import nonnegative, positive
+from .args import nonnegative, positive, writable_dir
 
 _F = "dvr mitsuba-scene"
 
@@ -26,6 +26,7 @@ def run(args) -> int:
     positive(_F, "--spp", args.spp, int)
     positive(_F, "--upsample", args.upsample, int)
     nonnegative(_F, "--albedo", args.albedo)
+    writable_dir(_F, "--out", args.out)
     scene = load_scene(args.scene)
     for p in write_mitsuba_scene(scene, args.out, spp=args.spp, albedo=args.albedo,
                                  upsample=args.upsample):

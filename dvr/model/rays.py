@@ -15,7 +15,7 @@ from ..errors import bad
 from .camera import intersect_box
 from .volume import Volume
 
-__all__ = ["Rays", "jitter_offsets", "check_ray_memory", "BYTES_PER_RAY"]
+__all__ = ["Rays", "jitter_offsets", "check_ray_memory", "check_memory", "BYTES_PER_RAY"]
 
 #: host and device bytes a render holds per ray (origins, directions, intervals and offsets
 #: in float64/float32, the device copy, RGBA out, and the adjoint's C and T), rounded up
@@ -38,16 +38,23 @@ def _available_memory() -> int | None:
         return None
 
 
+def check_memory(need: int, where: str, param: str, got: str) -> None:
+    """Refuse (``ValueError`` naming ``where``, ``param`` and ``got``, with the numbers)
+    work that needs ``need`` bytes when more than 80 % of the memory available now
+    (``MemAvailable``) would be taken, before anything is allocated."""
+    avail = _available_memory()
+    if avail is not None and need > 0.8 * avail:
+        raise bad(where, param, got,
+                  f"a size that fits in memory: about {need / 2 ** 30:.1f} GiB would be "
+                  f"needed and {avail / 2 ** 30:.1f} GiB are available; use fewer or smaller "
+                  "views")
+
+
 def check_ray_memory(count: int, where: str, bytes_per_ray: int = BYTES_PER_RAY) -> None:
     """Refuse (``ValueError`` with the numbers) a batch of ``count`` rays that would not
     fit in the memory available now, before anything is allocated."""
-    need = int(count) * int(bytes_per_ray)
-    avail = _available_memory()
-    if avail is not None and need > 0.8 * avail:
-        raise bad(where, "cameras", f"{count:,} rays (pixels over all views)",
-                  f"a ray count that fits in memory: about {need / 2 ** 30:.1f} GiB would be "
-                  f"needed and {avail / 2 ** 30:.1f} GiB are available; use fewer or smaller "
-                  "views")
+    check_memory(int(count) * int(bytes_per_ray), where, "cameras",
+                 f"{count:,} rays (pixels over all views)")
 
 
 def jitter_offsets(seed: int, n: int) -> np.ndarray:

@@ -102,7 +102,7 @@ class RenderSettings:
                       f"{self.max_steps_per_ray:,} steps (the longest ray, {longest_ray:.4g} "
                       f"world units, would take {n:,} steps of {step_length:.3g}; use a step "
                       f">= {self.step * n / self.max_steps_per_ray:.3g} or raise "
-                      "max_steps_per_ray)")
+                      "max_steps_per_ray, --max-steps-per-ray of dvr render and dvr fit)")
         return n
 
     def as_dict(self) -> dict:

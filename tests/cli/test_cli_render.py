@@ -90,6 +90,7 @@ def test_dvr_render_failure_while_writing_leaves_no_partial_files(tmp_path, monk
     out = tmp_path / "out"
     out.mkdir()
     (out / "keep.txt").write_text("x")
+    (out / "view_000.exr").write_bytes(b"old")
     calls = {"n": 0}
     real = cmd_render.write_png
 
@@ -101,8 +102,10 @@ def test_dvr_render_failure_while_writing_leaves_no_partial_files(tmp_path, monk
 
     monkeypatch.setattr(cmd_render, "write_png", flaky)
     with pytest.raises(RuntimeError, match="simulated"):
-        _dvr_render([scene, "--out", out])
-    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]  # no views, no staging folder
+        _dvr_render([scene, "--out", out, "--overwrite"])
+    # the old render is untouched; no new views, no staging folder
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt", "view_000.exr"]
+    assert (out / "view_000.exr").read_bytes() == b"old"
 
 
 def test_dvr_render_bad_arguments(tmp_path, capsys):
@@ -148,3 +151,24 @@ def test_dvr_render_real_mode_mip(tmp_path):
     assert _dvr_render([scene, "--out", out, "--mode", "mip", "--views", 1]) == 0
     img = io.read_exr(out / "view_000.exr")
     assert img.shape == (10, 12, 4) and np.all(np.isfinite(img))
+
+
+def test_dvr_render_refuses_a_used_folder_and_overwrite_leaves_no_stale_views(tmp_path, capsys):
+    """A second render into the same folder is refused; with --overwrite it replaces every
+    view_NNN file, so fewer new views never sit beside old ones (a later --targets would
+    mix two renders), and other files stay."""
+    scene = _small_scene(tmp_path)
+    out = tmp_path / "out"
+    assert _dvr_render([scene, "--out", out]) == 0
+    (out / "notes.txt").write_text("mine")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert len(before) == 7
+    capsys.readouterr()
+    assert _dvr_render([scene, "--out", out, "--views", 1, "--step", 0.8]) == 2
+    err = capsys.readouterr().err
+    assert "'--out'" in err and "--overwrite" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert _dvr_render([scene, "--out", out, "--views", 1, "--step", 0.8, "--overwrite"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "view_000.exr", "view_000.png"]
+    assert (out / "view_000.exr").read_bytes() != before["view_000.exr"]
+    assert _dvr_render([scene, "--out", tmp_path / "afile.txt"]) == 0  # a new folder is fine

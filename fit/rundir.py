@@ -1,0 +1,225 @@
+"""Output folders of the commands: checked before any work, never mixed, never half-written.
+
+A command *owns* some file names in its output folder (:class:`Owned`: ``dvr fit`` its
+report and checkpoint, :data:`FIT_OWNED`; ``dvr render`` its ``view_NNN`` images,
+:data:`RENDER_OWNED`). The rules:
+
+- :func:`writable_dir` — before any work: the path is a folder, or can be created as one,
+  and can be written (a probe folder is made and removed); else a ``ValueError`` naming
+  the flag, the path and why (a file in the way, permission, read-only file system).
+- :func:`claim` — a folder that holds anything is refused unless the command continues
+  the run in it (``--resume``) or replaces it (``--overwrite``); ``--overwrite`` removes
+  only what the command owns (:func:`clear`), other files stay.
+- :func:`staging` + :func:`publish` — a run's files are written into a temporary folder
+  inside the output folder, then moved into place (``os.replace``, atomic per file, on one
+  file system): first every file the command owns there is removed, so two runs never
+  mix, then the new files are moved in, the ``last`` ones (``metrics.json`` for a fit) at
+  the very end. A crash while writing leaves the folder as it was; a crash in the short
+  moving phase leaves a subset of the new files and no ``metrics.json``: a fit folder
+  with a ``metrics.json`` holds one complete report.
+
+Leftover staging folders of a crashed command (``.dvr-fit-*``, ``.dvr-render-*``) and
+temporary files of interrupted atomic writes (``.NAME.tmp-*``) are owned too and are
+removed when the folder is claimed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+from dvr.errors import bad
+
+__all__ = ["Owned", "FIT_OWNED", "FIT_REPORT", "RENDER_OWNED", "writable_dir", "claim",
+           "clear", "staging", "publish", "owned_files"]
+
+
+class Owned:
+    """File names a command owns in its output folder: regular expressions on the path
+    relative to the folder (``/``-separated, e.g. ``r"views/train_\\d{3,}\\.png"``), and
+    the prefix of its staging folders."""
+
+    def __init__(self, patterns, staging_prefix: str):
+        self.patterns = tuple(re.compile(p) for p in patterns)
+        self.staging_prefix = staging_prefix
+        self.dirs = sorted({p.split("/")[0] for p in patterns if "/" in p})
+
+    def matches(self, rel: str) -> bool:
+        return any(p.fullmatch(rel) for p in self.patterns)
+
+    def is_leftover(self, name: str) -> bool:
+        """A staging folder or an atomic write's temporary file left by a crash."""
+        return name.startswith(self.staging_prefix) or bool(_TMP.fullmatch(name))
+
+
+#: temporary files of :func:`dvr.io.atomic_path` (``.STEM.tmp-HEX.SUFFIX``)
+_TMP = re.compile(r"\..+\.tmp-[0-9a-f]{12}(\.[^/]*)?")
+
+#: what :func:`fit.report.write_report` writes (published together by :func:`publish`)
+FIT_REPORT = Owned((r"transfer\.toml", r"metrics\.json", r"fit_tf\.png", r"fit_loss\.png",
+                    r"views/(train|heldout)_\d{3,}\.png", r"fitted/view_\d{3,}\.exr",
+                    r"targets/view_\d{3,}\.exr"), ".dvr-fit-")
+#: all that ``dvr fit`` owns: the report and the checkpoint
+FIT_OWNED = Owned([p.pattern for p in FIT_REPORT.patterns] + [r"checkpoint\.npz"], ".dvr-fit-")
+#: what ``dvr render`` owns: its images
+RENDER_OWNED = Owned((r"view_\d{3,}\.exr", r"view_\d{3,}\.png"), ".dvr-render-")
+
+
+def writable_dir(cmd: str, flag: str, path) -> Path:
+    """``path`` as a ``Path`` if it is a folder, or can be created as one, that this
+    process can write; else ``ValueError`` naming ``cmd``, ``flag``, the path and why.
+    Nothing is left behind (the probe folder is removed; no folder is created)."""
+    p = Path(path)
+    try:
+        if p.exists() and not p.is_dir():
+            raise bad(cmd, flag, str(path), "a folder (this path is a file)")
+        anc = p.absolute()
+        while not anc.exists() and anc != anc.parent:
+            anc = anc.parent
+        if not anc.is_dir():
+            raise bad(cmd, flag, str(path),
+                      f"a folder path ({str(anc)!r} is a file, so no folder can be made under it)")
+    except OSError as e:  # e.g. a path under a folder we may not read
+        raise bad(cmd, flag, str(path), f"a folder path that can be read ({e.strerror or e})") from None
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".dvr-probe-", dir=anc))
+    except OSError as e:
+        where = "it" if anc == p.absolute() else repr(str(anc))
+        raise bad(cmd, flag, str(path),
+                  f"a folder that can be written ({where}: {e.strerror or e})") from None
+    return p
+
+
+def owned_files(folder, owned: Owned) -> list[str]:
+    """The files of ``folder`` (relative ``/`` paths, sorted) that ``owned`` matches."""
+    d = Path(folder)
+    if not d.is_dir():
+        return []
+    out = [e.name for e in d.iterdir() if e.is_file() and owned.matches(e.name)]
+    for sub in owned.dirs:
+        s = d / sub
+        if s.is_dir():
+            out += [f"{sub}/{e.name}" for e in s.iterdir()
+                    if e.is_file() and owned.matches(f"{sub}/{e.name}")]
+    return sorted(out)
+
+
+def _remove_leftovers(d: Path, owned: Owned) -> None:
+    for e in list(d.iterdir()):
+        if owned.is_leftover(e.name):
+            if e.is_dir():
+                shutil.rmtree(e, ignore_errors=True)
+            else:
+                with contextlib.suppress(OSError):
+                    e.unlink()
+
+
+def claim(cmd: str, flag: str, folder, owned: Owned, *, overwrite: bool = False,
+          resume: bool = False, resume_file: str | None = None) -> Path:
+    """Check that ``folder`` may take this command's output (module docstring), before
+    any work; returns it as a ``Path``. Nothing is removed here except leftovers of a
+    crashed run (:func:`clear` removes the old run's files once the new one can start).
+
+    ``resume``: the folder must hold ``resume_file`` (it continues that run);
+    ``overwrite``: a folder with files is accepted (its owned files will be replaced)."""
+    if overwrite and resume:
+        raise bad(cmd, "--overwrite", True, "--resume (continue the run in the folder) or "
+                                            "--overwrite (start it again), not both")
+    d = writable_dir(cmd, flag, folder)
+    if not d.exists():
+        if resume:
+            raise bad(cmd, "--resume", str(folder), "a run folder to continue (it does not "
+                                                    "exist; run without --resume first)",
+                      FileNotFoundError)
+        return d
+    _remove_leftovers(d, owned)
+    if resume:
+        if resume_file is not None and not (d / resume_file).is_file():
+            raise bad(cmd, "--resume", str(folder),
+                      f"a run folder holding {resume_file} (it has none; run without "
+                      "--resume first)", FileNotFoundError)
+        return d
+    entries = sorted(e.name for e in d.iterdir())
+    if entries and not overwrite:
+        show = ", ".join(entries[:4]) + (", …" if len(entries) > 4 else "")
+        how = ("--resume to continue the run there or --overwrite to start it again"
+               if resume_file is not None else "--overwrite to replace the images there")
+        raise bad(cmd, flag, str(folder),
+                  f"a new or empty folder (it holds {len(entries)} entries: {show}); use "
+                  f"{how} (--overwrite removes only the files {cmd} writes, others stay)")
+    return d
+
+
+def clear(folder, owned: Owned) -> list[str]:
+    """Remove the files ``owned`` matches in ``folder`` (and its owned subfolders once
+    empty) and any leftovers; other files stay. Returns the relative paths removed."""
+    d = Path(folder)
+    if not d.is_dir():
+        return []
+    gone = owned_files(d, owned)
+    for rel in gone:
+        with contextlib.suppress(FileNotFoundError):
+            (d / rel).unlink()
+    _remove_leftovers(d, owned)
+    for sub in owned.dirs:
+        with contextlib.suppress(OSError):  # only when empty
+            (d / sub).rmdir()
+    return gone
+
+
+@contextmanager
+def staging(folder, owned: Owned):
+    """A fresh temporary folder inside ``folder`` (created) for a run's files; removed
+    with whatever is left in it when the block ends, however it ends."""
+    d = Path(folder)
+    d.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=owned.staging_prefix, dir=d))
+    try:
+        yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _fsync_dir(d: Path) -> None:
+    try:
+        fd = os.open(d, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def publish(stage, folder, owned: Owned, *, last=(), keep=()) -> list[Path]:
+    """Move every file under ``stage`` to the same relative path in ``folder``, after
+    removing every file of ``folder`` that ``owned`` matches except ``keep`` (relative
+    paths); the ``last`` relative paths are moved at the very end. Returns the paths
+    now in ``folder``, in the order moved (module docstring)."""
+    s, d = Path(stage), Path(folder)
+    new = sorted(p.relative_to(s).as_posix() for p in s.rglob("*") if p.is_file())
+    for rel in owned_files(d, owned):
+        if rel not in keep:
+            with contextlib.suppress(FileNotFoundError):
+                (d / rel).unlink()
+    order = [r for r in new if r not in last] + [r for r in last if r in new]
+    done = []
+    for rel in order:
+        target = d / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(s / rel, target)
+        done.append(target)
+    for sub in owned.dirs:
+        with contextlib.suppress(OSError):  # an owned subfolder the new run left empty
+            (d / sub).rmdir()
+    for sub in {Path(r).parent for r in order if "/" in r}:
+        _fsync_dir(d / sub)
+    _fsync_dir(d)
+    return done
