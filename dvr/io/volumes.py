@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import struct
+import warnings
 import zlib
 from pathlib import Path
 
@@ -52,18 +53,81 @@ def _volume_array(func: str, path, a) -> np.ndarray:
         return np.ascontiguousarray(a, dtype=np.float32)
 
 
+_AXES = "xyz"
+
+
+def _nrrd_axes(f: str, path, dirs, spacings) -> tuple:
+    """How the three file axes (x, y, z: fastest first) lie in the world: ``(perm, sign,
+    spacing, oblique)`` with file axis ``i`` along world axis ``perm[i]``, running
+    towards ``sign[i]`` (±1), ``spacing[i]`` > 0 world units apart; ``oblique`` is the
+    largest angle (degrees) between an axis and the world axis it was given (0 when the
+    file's grid is axis-aligned). Unknown spacings (NaN) become 1 with a warning; zero,
+    infinite or linearly dependent ones are errors naming the axis."""
+    perm, sign, sp, angle = [0, 1, 2], [1, 1, 1], [1.0, 1.0, 1.0], 0.0
+    if dirs is not None:
+        for i, row in enumerate(dirs):
+            name = f"space directions (axis {i}, {_AXES[i]}) of {str(path)!r}"
+            if not np.all(np.isfinite(row)):
+                if np.all(np.isnan(row)):
+                    warnings.warn(f"read_nrrd(): {name} is 'none' for a spatial "
+                                  "axis: its direction and spacing are unknown; read as "
+                                  f"+{_AXES[i]} with spacing 1", stacklevel=4)
+                    perm[i] = i
+                    continue
+                raise bad(f, name, row.tolist(), "finite numbers")
+            n = float(np.linalg.norm(row))
+            if n == 0:
+                raise bad(f, name, row.tolist(), "a non-zero vector (its length is the "
+                                                 "voxel spacing along that axis)")
+            j = int(np.argmax(np.abs(row)))
+            perm[i], sign[i], sp[i] = j, int(np.sign(row[j])), n
+            angle = max(angle, float(np.degrees(np.arccos(min(1.0, abs(row[j]) / n)))))
+        if sorted(perm) != [0, 1, 2]:
+            raise bad(f, f"space directions of {str(path)!r}", np.asarray(dirs).tolist(),
+                      "three directions along different world axes (these are closest to "
+                      f"world axes {[_AXES[j] for j in perm]})")
+        return perm, sign, sp, angle
+    if spacings is not None:
+        for i, v in enumerate(spacings):
+            name = f"spacings (axis {i}, {_AXES[i]}) of {str(path)!r}"
+            if np.isnan(v):
+                warnings.warn(f"read_nrrd(): {name} is NaN (unknown); read as "
+                              "spacing 1", stacklevel=4)
+            elif not np.isfinite(v) or v == 0:
+                raise bad(f, name, float(v), "a finite spacing != 0 (its size is the voxel "
+                                             "spacing along that axis)")
+            else:
+                sign[i], sp[i] = (1 if v > 0 else -1), abs(float(v))
+                if v < 0:
+                    warnings.warn(f"read_nrrd(): {name} is {v:g}: read as "
+                                  f"spacing {abs(v):g} with the axis reversed (samples run "
+                                  f"towards -{_AXES[i]})", stacklevel=4)
+    return perm, sign, sp, angle
+
+
 def read_nrrd(path) -> tuple:
     """Read a NRRD (``.nrrd``, or ``.nhdr`` with its detached data) volume.
 
-    Returns ``(data, spacing, origin)`` like :func:`read_volume_file`. The header lists axes
-    fastest first (x, y, z); pynrrd with ``index_order='C'`` reverses the *data* to
-    ``[z, y, x]`` but leaves the header as written, so row ``i`` of ``space directions``
-    (and entry ``i`` of ``spacings``) belongs to axis x, y, z for i = 0, 1, 2. Spacing is
-    the norm of each row (orientation, i.e. rotation or flips, is not kept), else
-    ``spacings``, else 1. NRRD's ``space origin`` is the *centre of the first sample*; the
-    returned origin is the box's low corner, ``space origin − ½·spacing`` per axis (0 when
-    the header has no origin). A length-1 non-spatial axis (first or last in the file's
-    order) is dropped.
+    Returns ``(data, spacing, origin)`` like :func:`read_volume_file`, in the coordinates
+    of the file's ``space`` (for ``left-posterior-superior``, as 3D Slicer and DICOM write
+    it, world +x is left, +y posterior, +z superior; no frame is converted into another).
+
+    The header lists axes fastest first (x, y, z); pynrrd with ``index_order='C'`` reverses
+    the *data* to ``[z, y, x]`` and leaves the header as written, so row ``i`` of ``space
+    directions`` (and entry ``i`` of ``spacings``) belongs to file axis i = x, y, z.
+
+    Orientation is honoured where a dvr volume (an axis-aligned grid) can hold it: a
+    direction along a world axis, with either sign and in any order (flips and
+    permutations, e.g. ``(-0.5,0,0) (0,-0.5,0) (0,0,2)``), reorders and reverses the data
+    so that it runs along +x, +y, +z of the world with spacing = the row's length. A
+    rotated (oblique) grid cannot be held: it is read as the nearest axis-aligned one
+    (each axis along the world axis closest to its direction) with a warning that says by
+    how many degrees and how far the corners move. Without ``space directions``,
+    ``spacings`` give the spacing (a negative one reverses the axis, with a warning); NaN
+    or ``none`` (unknown) spacings are read as 1 with a warning; zero or infinite ones are
+    errors naming the axis. ``space origin`` is the world position of the *centre of the
+    first sample*; the returned origin is the box's low corner (0 when the header has no
+    origin). A length-1 non-spatial axis (first or last in the file's order) is dropped.
     """
     import nrrd
 
@@ -75,36 +139,72 @@ def read_nrrd(path) -> tuple:
         raise bad(f, "path", str(path), f"a readable NRRD file (pynrrd said: {e})") from e
     data = np.asarray(data)
     nd = data.ndim
-    # per-axis spacing in the header's (Fortran, fastest-first) order; NaN = unknown
-    sp = np.full(nd, np.nan)
-    try:
+    dirs = spacings = None
+    try:  # per-axis rows in the header's (Fortran, fastest-first) order
         if header.get("space directions") is not None:
             dirs = np.asarray(header["space directions"], dtype=np.float64)
-            if dirs.ndim == 2 and dirs.shape[0] == nd:
-                sp = np.linalg.norm(dirs, axis=1)  # 'none' rows are NaN -> NaN
         elif header.get("spacings") is not None:
-            s = np.asarray(header["spacings"], dtype=np.float64).ravel()
-            if s.shape == (nd,):
-                sp = np.abs(s)
+            spacings = np.asarray(header["spacings"], dtype=np.float64).ravel()
     except (TypeError, ValueError) as e:
         raise bad(f, "path", str(path), f"a NRRD header with numeric spacing ({e})") from e
+    if dirs is not None and (dirs.ndim != 2 or dirs.shape[0] != nd):
+        raise bad(f, f"space directions of {str(path)!r}", dirs.tolist(),
+                  f"one row per axis ({nd} rows)")
+    if spacings is not None and spacings.shape != (nd,):
+        raise bad(f, f"spacings of {str(path)!r}", spacings.tolist(),
+                  f"one spacing per axis ({nd})")
     # drop a length-1 non-spatial axis: C axis 0 is Fortran axis nd-1 and vice versa
     if nd == 4 and data.shape[-1] == 1:  # Fortran axis 0 (e.g. a 1-channel axis)
-        data, sp = data[..., 0], sp[1:]
+        data, keep = data[..., 0], slice(1, None)
     elif nd == 4 and data.shape[0] == 1:
-        data, sp = data[0], sp[:3]
+        data, keep = data[0], slice(0, 3)
+    else:
+        keep = slice(None)
+    dirs = None if dirs is None else dirs[keep]
+    spacings = None if spacings is None else spacings[keep]
     data = _volume_array(f, path, data)
-    sp = np.where(np.isfinite(sp) & (sp != 0), sp, 1.0) if sp.shape == (3,) else np.ones(3)
-    org = np.zeros(3)
+    if dirs is not None and dirs.shape[1] != 3:
+        raise bad(f, f"space directions of {str(path)!r}", dirs.tolist(),
+                  "3-D directions (space dimension 3)")
+    perm, sign, sp, angle = _nrrd_axes(f, path, dirs, spacings)
     so = header.get("space origin")
     if so is not None:
         try:
             so = np.asarray(so, dtype=np.float64).ravel()
         except (TypeError, ValueError) as e:
             raise bad(f, "path", str(path), f"a NRRD header with a numeric space origin ({e})") from e
-        if so.shape == (3,) and np.all(np.isfinite(so)):
-            org = so - 0.5 * sp
-    return data, tuple(float(v) for v in sp), tuple(float(v) for v in org)
+        if so.shape != (3,) or not np.all(np.isfinite(so)):
+            raise bad(f, f"space origin of {str(path)!r}", so.tolist(), "three finite numbers (x, y, z)")
+    # file axis i is C axis 2 - i; world axis j must become C axis 2 - j
+    src = [0, 0, 0]
+    for i, j in enumerate(perm):
+        src[2 - j] = 2 - i
+    data = np.transpose(data, src)
+    n_file = [data.shape[2 - perm[i]] for i in range(3)]  # samples along file axis i
+    spacing, origin = [0.0] * 3, [0.0] * 3
+    for i, j in enumerate(perm):
+        if sign[i] < 0:
+            data = np.flip(data, axis=2 - j)
+        spacing[j] = sp[i]
+        if so is not None:  # lowest sample centre along world axis j, minus half a voxel
+            extent = sign[i] * (n_file[i] - 1) * sp[i]
+            origin[j] = so[j] + min(0.0, extent) - 0.5 * sp[i]
+    if angle > 1e-6:
+        corner = 0.0
+        for i, j in enumerate(perm):  # how far the far end of each axis moves
+            row = dirs[i] * (n_file[i] - 1)
+            aligned = np.zeros(3)
+            aligned[j] = sign[i] * sp[i] * (n_file[i] - 1)
+            corner += float(np.linalg.norm(row - aligned))
+        warnings.warn(f"read_nrrd({str(path)!r}): the grid is rotated {angle:.3g} degrees "
+                      "from the world axes (oblique 'space directions'); dvr volumes are "
+                      "axis-aligned, so it is read as the nearest axis-aligned grid "
+                      f"(spacing {tuple(round(float(v), 6) for v in spacing)}, origin "
+                      f"{tuple(round(float(v), 6) for v in origin)}); voxels move by up to "
+                      f"{corner:.3g} world units from where the file puts them",
+                      stacklevel=3)
+    data = np.ascontiguousarray(data)
+    return data, tuple(float(v) for v in spacing), tuple(float(v) for v in origin)
 
 
 def read_npy(path) -> tuple:
