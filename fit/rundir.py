@@ -6,7 +6,8 @@ report and checkpoint, :data:`FIT_OWNED`; ``dvr render`` its ``view_NNN`` images
 
 - :func:`writable_dir` — before any work: the path is a folder, or can be created as one,
   and can be written (a probe folder is made and removed); else a ``ValueError`` naming
-  the flag, the path and why (a file in the way, permission, read-only file system).
+  the flag, the path and why (a file in the way, permission, read-only file system);
+  :func:`writable_file` the same for an output file.
 - :func:`claim` — a folder that holds anything is refused unless the command continues
   the run in it (``--resume``) or replaces it (``--overwrite``); ``--overwrite`` removes
   only what the command owns (:func:`clear`), other files stay.
@@ -35,7 +36,7 @@ from pathlib import Path
 
 from dvr.errors import bad
 
-__all__ = ["Owned", "FIT_OWNED", "FIT_REPORT", "RENDER_OWNED", "writable_dir", "claim",
+__all__ = ["Owned", "FIT_OWNED", "FIT_REPORT", "RENDER_OWNED", "writable_dir", "writable_file", "claim",
            "clear", "staging", "publish", "owned_files"]
 
 
@@ -95,6 +96,21 @@ def writable_dir(cmd: str, flag: str, path) -> Path:
     return p
 
 
+def writable_file(cmd: str, flag: str, path) -> Path:
+    """``path`` as a ``Path`` if a file can be written there (its folder is, or can be
+    made, writable: :func:`writable_dir`; the path is not a folder); else ``ValueError``
+    naming ``cmd``, ``flag`` and the path. Nothing is created."""
+    p = Path(path)
+    if p.is_dir():
+        raise bad(cmd, flag, str(path), "a file path (this path is a folder)")
+    try:
+        writable_dir(cmd, flag, p.parent if str(p.parent) else Path("."))
+    except ValueError as e:
+        raise bad(cmd, flag, str(path), "a file in a folder that can be written ("
+                  + str(e).split("valid: ", 1)[-1] + ")") from None
+    return p
+
+
 def owned_files(folder, owned: Owned) -> list[str]:
     """The files of ``folder`` (relative ``/`` paths, sorted) that ``owned`` matches."""
     d = Path(folder)
@@ -149,8 +165,9 @@ def claim(cmd: str, flag: str, folder, owned: Owned, *, overwrite: bool = False,
         show = ", ".join(entries[:4]) + (", …" if len(entries) > 4 else "")
         how = ("--resume to continue the run there or --overwrite to start it again"
                if resume_file is not None else "--overwrite to replace the images there")
+        n = f"{len(entries)} {'entry' if len(entries) == 1 else 'entries'}"
         raise bad(cmd, flag, str(folder),
-                  f"a new or empty folder (it holds {len(entries)} entries: {show}); use "
+                  f"a new or empty folder (it holds {n}: {show}); use "
                   f"{how} (--overwrite removes only the files {cmd} writes, others stay)")
     return d
 

@@ -13,6 +13,7 @@ import argparse
 import importlib
 import signal
 import sys
+import warnings
 
 COMMANDS = {
     "render": ("dvr.cli.render", "render a scene to EXR + PNG (EA or another compositing mode)"),
@@ -62,7 +63,8 @@ def main(argv=None) -> int:
     """Run ``dvr`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status.
 
     Every command runs under ``fit.interrupts.sigint_policy``: Ctrl-C exits with 130, also
-    when a library wrapped the ``KeyboardInterrupt`` (Dr.Jit and JAX do). Called as the
+    when a library wrapped the ``KeyboardInterrupt`` (Dr.Jit and JAX do). Warnings print
+    as one line, ``dvr <command>: warning: …`` (no source path and line). Called as the
     program (``argv`` None), a Ctrl-C after the command has finished (while Python shuts
     down) is ignored, so it cannot turn the exit status into a kill by SIGINT."""
     program = argv is None
@@ -81,10 +83,20 @@ def main(argv=None) -> int:
     p = _parser(name, help_text)
     mod.add_arguments(p)
     args = p.parse_args(argv[1:])
-    from fit.interrupts import is_interrupt, sigint_policy
-
     if program:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # what is left once the command ends
+    fmt = warnings.formatwarning
+    warnings.formatwarning = lambda message, *a, **k: f"dvr {name}: warning: {message}\n"
+    try:
+        return _run(mod, name, args)
+    finally:
+        warnings.formatwarning = fmt
+
+
+def _run(mod, name: str, args) -> int:
+    """``mod.run(args)`` with bad input as a one-line message (2) and Ctrl-C as 130."""
+    from fit.interrupts import is_interrupt, sigint_policy
+
     with sigint_policy() as sig:
         pressed = (lambda: sig is not None and sig.presses > 0)
         try:

@@ -1,6 +1,7 @@
 """Argument helpers shared by the ``dvr`` subcommands: checks that name the flag, the
 value given and what is valid (``dvr.errors.bad``), the output-folder check
-(:func:`writable_dir`, from :mod:`fit.rundir`, which ``dvr fit`` uses too) and the help
+(:func:`writable_dir`, :func:`writable_file`, from :mod:`fit.rundir`, which ``dvr fit``
+uses too) and the help
 formatter that shows every default."""
 
 from __future__ import annotations
@@ -8,11 +9,12 @@ from __future__ import annotations
 import argparse
 import math
 
-from fit.rundir import writable_dir
+from fit.rundir import writable_dir, writable_file
 
 from ..errors import bad
 
-__all__ = ["positive", "nonnegative", "transfer_argument", "writable_dir", "HelpFormatter"]
+__all__ = ["positive", "nonnegative", "transfer_argument", "writable_dir", "writable_file",
+           "HelpFormatter"]
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):

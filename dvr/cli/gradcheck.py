@@ -9,7 +9,7 @@ import json
 from ..errors import bad
 from ..io import atomic_write_bytes, load_scene, load_transfer
 from ..verify.gradcheck import Tolerances, format_table, gradcheck
-from .args import positive, transfer_argument
+from .args import positive, transfer_argument, writable_file
 
 _F = "dvr gradcheck"
 
@@ -35,6 +35,8 @@ def run(args) -> int:
     positive(_F, "--image-tol", args.image_tol)
     if not (0 < args.cosine_min <= 1):
         raise bad(_F, "--cosine-min", args.cosine_min, "a cosine in (0, 1]")
+    if args.json:
+        writable_file(_F, "--json", args.json)  # before the work, not after it
     scene = load_scene(args.scene)
     tf = load_transfer(args.transfer, value_range=scene.volume.value_range) if args.transfer \
         else scene.transfer

@@ -66,40 +66,40 @@ def _nrrd_axes(f: str, path, dirs, spacings) -> tuple:
     perm, sign, sp, angle = [0, 1, 2], [1, 1, 1], [1.0, 1.0, 1.0], 0.0
     if dirs is not None:
         for i, row in enumerate(dirs):
-            name = f"space directions (axis {i}, {_AXES[i]}) of {str(path)!r}"
+            name = f"space directions (axis {i}, {_AXES[i]})"
             if not np.all(np.isfinite(row)):
                 if np.all(np.isnan(row)):
-                    warnings.warn(f"read_nrrd(): {name} is 'none' for a spatial "
+                    warnings.warn(f"read_nrrd({str(path)!r}): {name} is 'none' for a spatial "
                                   "axis: its direction and spacing are unknown; read as "
                                   f"+{_AXES[i]} with spacing 1", stacklevel=4)
                     perm[i] = i
                     continue
-                raise bad(f, name, row.tolist(), "finite numbers")
+                raise bad(f, name, row.tolist(), f"finite numbers (in {path})")
             n = float(np.linalg.norm(row))
             if n == 0:
-                raise bad(f, name, row.tolist(), "a non-zero vector (its length is the "
-                                                 "voxel spacing along that axis)")
+                raise bad(f, name, row.tolist(), "a non-zero vector (its length is the voxel "
+                                                 f"spacing along that axis; in {path})")
             j = int(np.argmax(np.abs(row)))
             perm[i], sign[i], sp[i] = j, int(np.sign(row[j])), n
             angle = max(angle, float(np.degrees(np.arccos(min(1.0, abs(row[j]) / n)))))
         if sorted(perm) != [0, 1, 2]:
-            raise bad(f, f"space directions of {str(path)!r}", np.asarray(dirs).tolist(),
+            raise bad(f, "space directions", np.asarray(dirs).tolist(),
                       "three directions along different world axes (these are closest to "
-                      f"world axes {[_AXES[j] for j in perm]})")
+                      f"world axes {[_AXES[j] for j in perm]}; in {path})")
         return perm, sign, sp, angle
     if spacings is not None:
         for i, v in enumerate(spacings):
-            name = f"spacings (axis {i}, {_AXES[i]}) of {str(path)!r}"
+            name = f"spacings (axis {i}, {_AXES[i]})"
             if np.isnan(v):
-                warnings.warn(f"read_nrrd(): {name} is NaN (unknown); read as "
+                warnings.warn(f"read_nrrd({str(path)!r}): {name} is NaN (unknown); read as "
                               "spacing 1", stacklevel=4)
             elif not np.isfinite(v) or v == 0:
-                raise bad(f, name, float(v), "a finite spacing != 0 (its size is the voxel "
-                                             "spacing along that axis)")
+                raise bad(f, name, float(v), "a finite spacing != 0 (the voxel spacing along "
+                                             f"that axis; in {path})")
             else:
                 sign[i], sp[i] = (1 if v > 0 else -1), abs(float(v))
                 if v < 0:
-                    warnings.warn(f"read_nrrd(): {name} is {v:g}: read as "
+                    warnings.warn(f"read_nrrd({str(path)!r}): {name} is {v:g}: read as "
                                   f"spacing {abs(v):g} with the axis reversed (samples run "
                                   f"towards -{_AXES[i]})", stacklevel=4)
     return perm, sign, sp, angle
@@ -148,11 +148,11 @@ def read_nrrd(path) -> tuple:
     except (TypeError, ValueError) as e:
         raise bad(f, "path", str(path), f"a NRRD header with numeric spacing ({e})") from e
     if dirs is not None and (dirs.ndim != 2 or dirs.shape[0] != nd):
-        raise bad(f, f"space directions of {str(path)!r}", dirs.tolist(),
-                  f"one row per axis ({nd} rows)")
+        raise bad(f, "space directions", dirs.tolist(),
+                  f"one row per axis ({nd} rows; in {path})")
     if spacings is not None and spacings.shape != (nd,):
-        raise bad(f, f"spacings of {str(path)!r}", spacings.tolist(),
-                  f"one spacing per axis ({nd})")
+        raise bad(f, "spacings", spacings.tolist(),
+                  f"one spacing per axis ({nd}; in {path})")
     # drop a length-1 non-spatial axis: C axis 0 is Fortran axis nd-1 and vice versa
     if nd == 4 and data.shape[-1] == 1:  # Fortran axis 0 (e.g. a 1-channel axis)
         data, keep = data[..., 0], slice(1, None)
@@ -164,8 +164,8 @@ def read_nrrd(path) -> tuple:
     spacings = None if spacings is None else spacings[keep]
     data = _volume_array(f, path, data)
     if dirs is not None and dirs.shape[1] != 3:
-        raise bad(f, f"space directions of {str(path)!r}", dirs.tolist(),
-                  "3-D directions (space dimension 3)")
+        raise bad(f, "space directions", dirs.tolist(),
+                  f"3-D directions (space dimension 3; in {path})")
     perm, sign, sp, angle = _nrrd_axes(f, path, dirs, spacings)
     so = header.get("space origin")
     if so is not None:
@@ -174,7 +174,7 @@ def read_nrrd(path) -> tuple:
         except (TypeError, ValueError) as e:
             raise bad(f, "path", str(path), f"a NRRD header with a numeric space origin ({e})") from e
         if so.shape != (3,) or not np.all(np.isfinite(so)):
-            raise bad(f, f"space origin of {str(path)!r}", so.tolist(), "three finite numbers (x, y, z)")
+            raise bad(f, "space origin", so.tolist(), f"three finite numbers (x, y, z; in {path})")
     # file axis i is C axis 2 - i; world axis j must become C axis 2 - j
     src = [0, 0, 0]
     for i, j in enumerate(perm):

@@ -166,6 +166,31 @@ def test_oserror_and_memoryerror_become_one_line(files, capsys, monkeypatch):
         assert all(w in line for w in words), line
 
 
+def test_gradcheck_json_that_cannot_be_written_is_refused_before_the_work(files, capsys, monkeypatch):
+    from dvr.cli import gradcheck as cmd
+
+    def no_work(*a, **k):
+        raise AssertionError("the check ran before --json was checked")
+
+    monkeypatch.setattr(cmd, "gradcheck", no_work)
+    for path, why in (("/sys/x.json", "can be written"), (f"{files}/afile/x.json", "is a file"),
+                      (str(files), "this path is a folder")):
+        line = _one_line_error(*_run(capsys, "gradcheck", files / "s.toml", "--json", path), "gradcheck")
+        assert "'--json'" in line and why in line, line
+
+
+def test_warnings_are_one_line_naming_the_command(files):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", "import sys; from dvr.cli import main; sys.exit(main())",
+                        "render", str(files / "const.toml"), "--out", str(files / "o")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "dvr render: warning: Volume('const'): the data is constant (3 everywhere)" in r.stderr
+    assert "UserWarning" not in r.stderr and ".py:" not in r.stderr, r.stderr
+
+
 # -- item 6: silent coercions ----------------------------------------------------------------
 def test_gradcheck_views_out_of_range_is_refused(files, capsys):
     line = _one_line_error(*_run(capsys, "gradcheck", files / "s.toml", "--views", 9), "gradcheck")

@@ -73,7 +73,7 @@ def test_a_rotation_is_stated_at_load_time(tmp_path):
                                            ([1.0, 1.0, np.inf], "axis 2, z")])
 def test_zero_or_infinite_spacing_is_an_error_naming_the_axis(tmp_path, spacings, axis):
     p = _write(tmp_path, {"spacings": spacings})
-    with pytest.raises(ValueError, match=rf"spacings \({axis}\) of .*v\.nrrd"):
+    with pytest.raises(ValueError, match=rf"'spacings \({axis}\)' got .*; in .*v\.nrrd"):
         io.read_volume_file(p)
 
 
@@ -82,8 +82,8 @@ def test_negative_and_unknown_spacings_are_stated(tmp_path):
     with pytest.warns(UserWarning) as w:
         data, sp, org = io.read_volume_file(p)
     msgs = " | ".join(str(x.message) for x in w)
-    assert "axis 1, y) of" in msgs and "NaN (unknown); read as spacing 1" in msgs
-    assert "axis 2, z) of" in msgs and "-1: read as spacing 1 with the axis reversed" in msgs
+    assert "v.nrrd'): spacings (axis 1, y) is NaN (unknown); read as spacing 1" in msgs
+    assert "spacings (axis 2, z) is -1: read as spacing 1 with the axis reversed" in msgs
     assert sp == (2.0, 1.0, 1.0)
     np.testing.assert_array_equal(data, DATA[::-1])  # z runs the other way
 
