@@ -18,10 +18,14 @@ folder at the end.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
 from dvr.errors import bad
+
+from .robust import LOSSES
+from .synthetic import RENDERERS, SyntheticTargets
 
 _F = "dvr fit"
 
@@ -46,9 +50,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     a("--time-budget", type=float, metavar="S", help="stop after S seconds")
     a("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
     a("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.npz")
-    a("--smoothness", type=float, default=1e-12, metavar="LAMBDA",
-      help="weight of the squared-first-difference prior on q and κ (default 1e-12, a "
-           "tie-breaker for rarely sampled knots; 0: off)")
+    a("--smoothness", type=_smoothness, default="auto", metavar="LAMBDA",
+      help="weight λ of the curvature prior on q and κ (dimensionless, see docs/fitting.md), "
+           "or 'auto': chosen by the Gauss-Newton evidence; 0: no prior (unseen knots fixed)")
+    a("--noise", type=float, metavar="SIGMA",
+      help="the targets' per-pixel noise standard deviation relative to the peak radiance "
+           "(default: estimated from the residuals)")
+    a("--loss", choices=LOSSES, default="l2",
+      help="image loss: l2, or huber / cauchy for outliers such as hot pixels")
+    a("--target-renderer", choices=RENDERERS, default="dvr",
+      help="synthetic targets (no --targets): rendered by dvr at the scene's step, or by the "
+           "independent JAX reference in float64 at a finer step")
+    a("--target-step", type=float, metavar="S",
+      help="synthetic targets: their step (fraction of the smallest voxel spacing; default the "
+           "scene's for dvr, a fifth of it for the reference)")
+    a("--target-noise", type=float, default=0.0, metavar="SIGMA",
+      help="synthetic targets: Gaussian noise added, relative to the peak radiance")
+    a("--target-seed", type=int, default=0, metavar="N", help="synthetic targets: noise seed")
     a("--heldout", type=int, metavar="K",
       help="held-out views (synthetic: K extra orbit views, default 4; --targets: the last "
            "K target views, default 2)")
@@ -77,8 +95,10 @@ def build_problem(args):
         raise bad(_F, "--max-steps", args.max_steps, "an integer >= 1")
     if args.time_budget is not None and not args.time_budget > 0:
         raise bad(_F, "--time-budget", args.time_budget, "seconds > 0")
-    if args.smoothness < 0:
-        raise bad(_F, "--smoothness", args.smoothness, "a weight >= 0")
+    if args.noise is not None and not (math.isfinite(args.noise) and args.noise > 0):
+        raise bad(_F, "--noise", args.noise, "a standard deviation > 0 relative to the peak")
+    if not (math.isfinite(args.target_noise) and args.target_noise >= 0):
+        raise bad(_F, "--target-noise", args.target_noise, "a standard deviation >= 0")
     if args.heldout is not None and args.heldout < 0:
         raise bad(_F, "--heldout", args.heldout, "an integer >= 0")
     scene = load_scene(args.scene)
@@ -89,9 +109,30 @@ def build_problem(args):
     if args.targets is None and scene.transfer is None:
         raise bad(_F, "--targets", None, "a target folder (the scene has no [transfer] table "
                                          "to render synthetic targets from)")
+    synthetic = None
+    if args.targets is None:
+        synthetic = SyntheticTargets(args.target_renderer, args.target_step, args.target_noise,
+                                     args.target_seed)
+    elif (args.target_renderer, args.target_step, args.target_noise) != ("dvr", None, 0.0):
+        raise bad(_F, "--target-renderer", args.target_renderer,
+                  "no --target-* options with --targets (they make synthetic targets)")
     return FitProblem.from_scene(scene, targets=args.targets, knots=args.knots,
                                  heldout=args.heldout, views=args.views, n_views=args.n_views,
-                                 smoothness=args.smoothness)
+                                 smoothness=args.smoothness, noise=args.noise, loss=args.loss,
+                                 synthetic=synthetic)
+
+
+def _smoothness(text: str):
+    """``--smoothness``: 'auto' or a number >= 0 (argparse type)."""
+    if text == "auto":
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"got {text!r}; valid: 'auto' or a number >= 0") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"got {text!r}; valid: 'auto' or a number >= 0")
+    return v
 
 
 def run(args, callback=None) -> int:

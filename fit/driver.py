@@ -16,10 +16,22 @@ call), stalling (no 0.1 % progress in ``patience`` iterations), ``ftol``, Ctrl-C
 finish the iteration and stop; second: stop at once) or a ``KeyboardInterrupt`` raised by
 the callback — in every case the best iterate is kept.
 
+**Rounds: λ from the evidence, the robust scale from the residuals.** With
+``problem.smoothness = "auto"`` the fit runs in rounds: a solve at the current λ until it
+converges or stalls, then λ moves to the evidence's fixed point at the solution
+(:func:`fit.evidence.evidence`) and the solver restarts there, until λ changes by less
+than 25 % (at most :data:`MAX_ROUNDS` rounds; the first λ is :func:`fit.evidence.
+initial_lambda`). A robust loss with unknown noise takes its scale ``c = k·σ̂`` from the
+residuals' median absolute deviation (σ̂ = 1.4826·MAD) at the start and again at the end
+of each round. Losses of different rounds are different functions: the best iterate
+is the best of the last round. At the end, :func:`fit.evidence.posterior` gives every
+knot's one-sigma value (``FitResult.uncertainty``) with the noise given or estimated.
+
 Time: ``solve_seconds`` counts everything a solver does after the shared set-up of the
-problem — the LM gain calibration (a Jacobian replay), every iteration's renders,
-replays and line searches — except JAX compilation, reported as ``compile_seconds``, and
-the held-out evaluation and checkpoint writing of the trace.
+problem — the LM gain calibration and the evidence's Jacobian replays, every iteration's
+renders, replays and line searches, the final posterior — except JAX compilation,
+reported as ``compile_seconds``, and the held-out evaluation and checkpoint writing of
+the trace.
 """
 
 from __future__ import annotations
@@ -37,16 +49,24 @@ from dvr.errors import bad
 from dvr.jax import DrjitRenderer
 from dvr.model import TransferFunction
 
+from .blas import blas_threads
 from .checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
+from .evidence import evidence, initial_lambda, posterior
 from .interrupts import is_interrupt, sigint_to_flag
 from .metrics import psnr
-from .model import LM_TAU
+from .model import LM_TAU, DrjitModel
 from .problem import FitProblem
+from .robust import EFFICIENCY_95, RobustLoss
 from .runners import ADAM_SMOOTH, DEFAULTS, SOLVERS, AdamRunner, make_runner
 
-__all__ = ["fit", "FitResult", "fingerprint"]
+__all__ = ["fit", "FitResult", "fingerprint", "MAX_ROUNDS"]
 
-_COUNT_KEYS = ("forward", "adjoint", "jvp", "jacobian")
+_COUNT_KEYS = ("forward", "adjoint", "jvp", "jacobian", "calibration_jacobian")
+#: most solve rounds of an automatic λ / robust scale
+MAX_ROUNDS = 6
+#: a round ends the rounds when λ moved by less than this factor and the robust scale by
+#: less than 10 %
+LAM_SETTLED = 1.25
 
 
 @dataclass
@@ -79,6 +99,10 @@ class FitResult:
     resumed_from: int | None = None
     options: dict = field(default_factory=dict)
     message: str = ""
+    #: one-sigma values per knot (``fit.evidence.posterior``), or None
+    uncertainty: dict | None = None
+    #: the rounds: λ, robust scale, iterations, and the final noise estimate
+    evidence: dict | None = None
 
 
 def fingerprint(problem: FitProblem, solver: str, init: str, seed: int, jacobian: str) -> str:
@@ -94,9 +118,9 @@ def fingerprint(problem: FitProblem, solver: str, init: str, seed: int, jacobian
     cams = [(c.eye, c.target, c.up, c.projection, c.fov, c.height, c.width, c.height_px)
             for c in problem.cameras]
     h.update(repr((solver, init, int(seed), jacobian, problem.knots, problem.smoothness,
-                   sorted(problem.settings.as_dict().items()), cams)).encode())
-    if problem.weights is not None:
-        h.update(problem.weights.tobytes())
+                   problem.loss, sorted(problem.settings.as_dict().items()), cams)).encode())
+    for extra in (problem.weights, problem.noise):
+        h.update(b"-" if extra is None else np.ascontiguousarray(extra, np.float64).tobytes())
     return h.hexdigest()
 
 
@@ -122,7 +146,15 @@ def _validate(problem, solver, max_steps, rtol, atol, time_budget, init):
     return out
 
 
-def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: int = 0,
+def fit(problem: FitProblem, solver: str = "lm", **options) -> FitResult:
+    """Fit the problem's transfer function (keyword options: :func:`_fit`). NumPy's
+    OpenBLAS runs single-threaded meanwhile (``fit.blas``): beside Dr.Jit's and XLA's
+    thread pools on two cores, its threads made a 257² Cholesky take 170 ms instead of 1."""
+    with blas_threads(1):
+        return _fit(problem, solver, **options)
+
+
+def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: int = 0,
         max_steps: int | None = None, time_budget: float | None = None,
         rtol: float | None = None, atol: float | None = None, run_dir=None,
         resume: bool = False, checkpoint: bool = True, callback=None, progress: bool = True,
@@ -191,11 +223,35 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
         y0 = np.asarray(arrays0["y"], dtype=np.float64)
 
     t_setup, c_setup = time.perf_counter(), time.process_time()
-    runner = make_runner(problem, solver, z_fixed, y0, rtol=rtol, atol=atol, jacobian=jacobian,
-                         linear_solver=linear_solver,
-                         gain=None if meta0 is None else meta0.get("gain"),
-                         adam_smooth=adam_smooth)
-    setup_s = time.perf_counter() - t_setup  # the LM gain calibration, counted below
+    kind = None if problem.loss == "l2" else problem.loss
+    rounds = solver != "adam" and (problem.auto_smoothness or (kind and problem.noise_sigma is None))
+    extra_models: list = []  # models that only served the evidence or the robust scale
+    if meta0 is not None:
+        rnd, lam, scale = int(meta0.get("round", 0)), float(meta0["lam"]), meta0.get("robust_scale")
+        round_log = list(meta0.get("rounds", []))
+    else:
+        rnd, round_log = 0, []
+        scale = None
+        if kind and problem.noise_sigma:
+            scale = EFFICIENCY_95[kind] * problem.noise_sigma
+        elif kind:  # from the residuals at the start: wide, but outliers far beyond it
+            extra_models.append(_model(problem, z_fixed, 0.0, None))
+            scale = _mad_scale(kind, problem, extra_models[-1], y0)
+        lam = 0.0 if solver == "adam" else problem.smoothness
+        if solver != "adam" and problem.auto_smoothness:
+            extra_models.append(_model(problem, z_fixed, 0.0, None))
+            lam = initial_lambda(problem, extra_models[-1].blocks_at(y0))
+
+    def robust_of(c):
+        return None if (kind is None or c is None) else RobustLoss(kind, float(c))
+
+    def build(y, gain):
+        return make_runner(problem, solver, z_fixed, y, rtol=rtol, atol=atol, jacobian=jacobian,
+                           linear_solver=linear_solver, gain=gain, adam_smooth=adam_smooth,
+                           lam=lam, robust=robust_of(scale))
+
+    runner = build(y0, None if meta0 is None else meta0.get("gain"))
+    setup_s = time.perf_counter() - t_setup  # LM gain calibration, the first λ: counted below
     setup_cpu = time.process_time() - c_setup
     ho_rend = (DrjitRenderer(problem.volume, problem.heldout, problem.knots, problem.settings)
                if (problem.heldout and trace_heldout) else None)
@@ -226,16 +282,43 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
 
     def calls():
         if solver == "lm_jax":  # JAX passes: linearize's primal, one JVP, one P-tangent jacfwd
-            n = it - it0
+            n = it - it_round
             c = {"forward": n, "jvp": n, "jacobian": n}
         else:
             c = runner.counts.as_dict()
         out = {k: int(calls0.get(k, 0)) + int(c.get(k, 0)) for k in _COUNT_KEYS}
         cal = runner.objective.calibration
-        n_cal = int(calls0.get("calibration_jacobian", 0)) + (cal.jacobian if cal is not None else 0)
-        if n_cal:
-            out["calibration_jacobian"] = n_cal  # Dr.Jit replays that only set the LM gain
+        side = [m.counts for m in extra_models] + ([cal] if cal is not None else [])
+        # Dr.Jit passes that only set the LM gain, the evidence's λ or the robust scale
+        out["calibration_jacobian"] += sum(c.jacobian for c in side)
+        out["forward"] += sum(c.forward for c in side)
+        if not out["calibration_jacobian"]:
+            out.pop("calibration_jacobian")
         return out
+
+    def side_model():
+        """A compressed model at the current λ and robust loss whose cached blocks the
+        evidence and the posterior can use (the LM's own, when it is one)."""
+        m = runner.objective.model
+        if m is not None and m.mode == "compressed" and m.lam == lam and m.robust == robust_of(scale):
+            return m
+        m = _model(problem, z_fixed, lam, robust_of(scale))
+        extra_models.append(m)
+        return m
+
+    def next_round(y):
+        """``(λ, scale)`` of the next round, or None when they have settled."""
+        m = side_model()
+        new_scale = scale
+        if kind is not None and problem.noise_sigma is None:
+            new_scale = _mad_scale(kind, problem, m, y)
+        new_lam = lam
+        if problem.auto_smoothness:
+            theta = problem.params.theta(problem.params.z_of_y(y, z_fixed))
+            new_lam = evidence(problem, m.blocks_at(y), theta, lam, problem.noise_sigma).lam
+        lam_moved = abs(np.log(max(new_lam, 1e-300) / max(lam, 1e-300))) > np.log(LAM_SETTLED)
+        scale_moved = new_scale is not None and (scale is None or abs(new_scale / scale - 1) > 0.1)
+        return (new_lam, new_scale) if (lam_moved or scale_moved) else None
 
     last_psnr = {"y": None, "v": None}
 
@@ -261,7 +344,8 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
                 "solve_seconds": solve_s, "solve_cpu_seconds": solve_cpu,
                 "renderer_calls": calls(), "fingerprint": fp, "n_state": len(st),
                 "status": status, "jacobian": jacobian, "gain": runner.gain,
-                "knots": problem.knots}
+                "knots": problem.knots, "round": rnd, "lam": lam, "robust_scale": scale,
+                "rounds": round_log}
         arrays = {"y": runner.current_y(), "y_best": best["y"], "z_fixed": z_fixed}
         arrays.update({f"state_{i:03d}": a for i, a in enumerate(st)})
         save_checkpoint(ck_path, meta, arrays)
@@ -269,7 +353,7 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
     flag = {"stop": False}
     stall = {"ref": best["loss"], "it": it0}
     status, message = "max_steps", ""
-    it = it0
+    it = it_round = it0
     bar = None
     if progress:
         from tqdm import tqdm
@@ -293,7 +377,7 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
                     best = {"loss": float(loss_y), "y": y_now.copy(), "it": it}
                 hp = heldout_psnr(y_now) if trace_heldout else None
                 rec = {"iteration": it, "seconds": solve_s, "cpu_seconds": solve_cpu,
-                       "loss": loss_y, "heldout_psnr": hp}
+                       "loss": loss_y, "heldout_psnr": hp, "round": rnd, "lam": lam}
                 history.append(rec)
                 if bar is not None:
                     bar.update(1)
@@ -310,6 +394,23 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
                     stall.update(ref=loss_y, it=it)
                 elif runner.stops_on_tolerance and patience and it - stall["it"] >= patience:
                     status = "stalled"
+                if status in ("converged", "stalled") and rounds and rnd + 1 < MAX_ROUNDS:
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    nxt = next_round(best["y"])
+                    if nxt is not None:  # restart the solver at the new λ / robust scale
+                        round_log.append({"round": rnd, "lam": lam, "robust_scale": scale,
+                                          "iterations": it - it_round, "status": status,
+                                          "best_loss": best["loss"]})
+                        calls0 = calls()
+                        extra_models.clear()
+                        lam, scale = nxt
+                        rnd, it_round = rnd + 1, it
+                        runner = build(best["y"], runner.gain)
+                        best = {"loss": float("inf"), "y": best["y"].copy(), "it": it}
+                        stall = {"ref": float("inf"), "it": it}
+                        status = "max_steps"
+                    solve_s += time.perf_counter() - t0
+                    solve_cpu += time.process_time() - c0
                 save(it, "running")
                 if callback is not None:
                     callback(dict(rec, solver=solver, y=y_now, calls=calls()))
@@ -331,6 +432,14 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
     if status != "interrupted" or it > it0:
         save(it, status)
     z_best = problem.params.z_of_y(best["y"], z_fixed)
+    t0, c0 = time.perf_counter(), time.process_time()
+    unc, ev_info = _uncertainty(problem, side_model(), best["y"], z_best, lam)
+    solve_s += time.perf_counter() - t0
+    solve_cpu += time.process_time() - c0
+    ev_info.update(rounds=round_log + [{"round": rnd, "lam": lam, "robust_scale": scale,
+                                        "iterations": it - it_round, "status": status,
+                                        "best_loss": best["loss"]}],
+                   lam=lam, robust_scale=scale, smoothness=problem.smoothness, loss=problem.loss)
     return FitResult(
         solver=solver, problem=problem, z_best=z_best, tf=problem.z_to_tf(z_best),
         best_loss=best["loss"], best_iteration=best["it"], iterations=it,
@@ -345,4 +454,26 @@ def fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: in
                  "patience": patience, "stall_rtol": stall_rtol, "ftol": ftol,
                  "setup_seconds": setup_s,
                  "adam_smooth": adam_smooth if solver == "adam" else None},
-        message=message)
+        message=message, uncertainty=unc, evidence=ev_info)
+
+
+def _mad_scale(kind, problem, model, y) -> float:
+    """The robust loss's scale ``k·1.4826·MAD`` of the image residuals at ``y``."""
+    r = model.raw_residuals(y)[problem.res_weight > 0]
+    return EFFICIENCY_95[kind] * 1.4826 * max(float(np.median(np.abs(r))), 1e-12)
+
+
+def _model(problem, z_fixed, lam, robust) -> DrjitModel:
+    return DrjitModel(problem, z_fixed, "compressed", lam=lam, robust=robust)
+
+
+def _uncertainty(problem, model, y, z, lam):
+    """The posterior one-sigma values at the best iterate (``fit.evidence.posterior``),
+    with the noise given or estimated at the final λ."""
+    blocks = model.blocks_at(y)
+    theta = problem.params.theta(z)
+    ev = evidence(problem, blocks, theta, lam, problem.noise_sigma, fix_lam=True)
+    post = posterior(problem, blocks, theta, lam, ev.sigma)
+    info = {"sigma": ev.sigma, "sigma_given": ev.sigma_given, "gamma": ev.gamma,
+            "data_residuals": problem.n_data}
+    return post, info

@@ -9,10 +9,13 @@
   positions that lie fully inside the image (the "valid" region, as in the reference
   MATLAB code).
 - :func:`tf_error` is the relative L2 error of q (all channels together) and of κ between
-  a fitted and a true transfer function, weighted by a histogram of the s values that
-  the training rays actually sample (:func:`dvr.volume.sample_trilinear_np` at the
-  marcher's sample points, see :func:`fit.problem.sample_histogram`). Values of s that no
-  ray samples get weight 0: they leave no trace in any image and cannot be recovered.
+  a fitted and a true transfer function, weighted over s by what the training images see
+  of each value: the path length the training rays sample there times the transmittance
+  in front of the samples (:func:`fit.sampling.visible_histogram`, under the true TF).
+  Values of s that no ray samples, or only behind opaque material, get (almost) weight 0:
+  they leave no trace in any image and cannot be recovered. It also reports the worst
+  identifiable knot — the largest error at a knot the images see — so that an average
+  cannot hide one bad knot.
 """
 
 from __future__ import annotations
@@ -105,14 +108,24 @@ def ssim(image, target, peak: float | None = None, size: int = 11, sigma: float 
     return float(np.mean(num / den))
 
 
-def tf_error(fitted, true, hist_counts, hist_edges) -> dict:
-    """Histogram-weighted relative L2 errors of a fitted transfer function.
+#: what a knot must be seen with, relative to the most seen knot, to count in the worst knot
+WORST_KNOT_MIN_WEIGHT = 1e-3
+
+
+def tf_error(fitted, true, hist_counts, hist_edges, identifiable=None) -> dict:
+    """Weighted relative L2 errors of a fitted transfer function, and its worst knot.
 
     ``fitted``, ``true``: :class:`dvr.TransferFunction` (any knot counts; both are read
-    at the bin centres). ``hist_counts``/``hist_edges``: histogram of sampled s values.
-    Returns ``{"kappa": e_κ, "q": e_q}`` with
+    at the bin centres). ``hist_counts``/``hist_edges``: the weights h_b of bins of s —
+    :func:`fit.sampling.visible_histogram` (what the metric is meant for) or the plain
+    sample histogram. Returns ``{"kappa": e_κ, "q": e_q, "worst_knot": {...}}`` with
     ``e_κ = sqrt(Σ_b h_b (κ_fit − κ_true)² / Σ_b h_b κ_true²)`` (b over bins at their
     centres) and ``e_q`` the same with the squared difference summed over R, G, B.
+    ``worst_knot``: at the fitted TF's knots s_k whose weight ``Σ_b h_b·hat_k(s_b)`` is at
+    least :data:`WORST_KNOT_MIN_WEIGHT` of the largest (and, when ``identifiable`` — bool
+    ``(R,)`` — is given, flagged identifiable), the largest ``|κ_fit − κ_true|(s_k)`` and
+    ``‖q_fit − q_true‖(s_k)`` relative to the weighted RMS of the truth:
+    ``{"kappa", "q", "kappa_knot", "q_knot", "knots_counted"}``.
     A true function that is 0 wherever rays sample gives ``inf`` for a nonzero fit."""
     h = np.asarray(hist_counts, dtype=np.float64)
     e = np.asarray(hist_edges, dtype=np.float64)
@@ -122,8 +135,30 @@ def tf_error(fitted, true, hist_counts, hist_edges) -> dict:
     out = {}
     dk = fitted.absorption_at(s) - true.absorption_at(s)
     dq = fitted.emission_at(s) - true.emission_at(s)
+    rms = {}
     for name, diff, ref in (("kappa", dk ** 2, true.absorption_at(s) ** 2),
                             ("q", (dq ** 2).sum(-1), (true.emission_at(s) ** 2).sum(-1))):
         num, den = float(np.sum(h * diff)), float(np.sum(h * ref))
         out[name] = float(np.sqrt(num / den)) if den > 0 else (0.0 if num == 0 else float("inf"))
+        rms[name] = float(np.sqrt(den / max(float(h.sum()), 1e-300)))
+    # the worst knot the images see
+    R = fitted.knots
+    u = np.clip(s, 0, 1) * (R - 1)
+    k = np.minimum(np.floor(u).astype(int), R - 2)
+    f = u - k
+    kw = np.bincount(k, h * (1 - f), R) + np.bincount(k + 1, h * f, R)
+    seen = kw >= WORST_KNOT_MIN_WEIGHT * max(float(kw.max()), 1e-300)
+    if identifiable is not None:
+        seen &= np.asarray(identifiable, dtype=bool)
+    sk = fitted.positions
+    ek = np.abs(fitted.absorption - true.absorption_at(sk)) / max(rms["kappa"], 1e-300)
+    eq = np.linalg.norm(fitted.emission - true.emission_at(sk), axis=1) / max(rms["q"], 1e-300)
+    worst = {"knots_counted": int(seen.sum())}
+    for name, err in (("kappa", ek), ("q", eq)):
+        if seen.any():
+            j = int(np.argmax(np.where(seen, err, -1.0)))
+            worst[name], worst[f"{name}_knot"] = float(err[j]), j
+        else:
+            worst[name], worst[f"{name}_knot"] = None, None
+    out["worst_knot"] = worst
     return out

@@ -13,6 +13,12 @@ fixed order, so the result does not depend on how the blocks are shared between 
 :meth:`NormalBlocks.assemble` restricts them to the free knots and applies the softplus
 chain rule: ``G = [J r]ᵀ[J r]`` ((P+1)×(P+1)).
 
+**The prior.** With a curvature prior of weight λ (:class:`fit.params.CurvaturePrior`)
+the residual vector has the rows ``p = √(λM)·L·θ(y)`` as well; their Gram matrix
+``[J_p p]ᵀ[J_p p]`` (``J_p = √(λM)·L·∂θ/∂y``) is added to G, so the compressed residual
+below carries the prior too. **Robust losses** (:mod:`fit.robust`) replace each image
+residual by ``r̃ = ψ(r)`` and its Jacobian row by ``ψ'(r)·J`` before the sums.
+
 **Compression.** With ``G = UᵀU`` (Cholesky, U upper triangular), the compressed residual
 ``r_c = U[:, P]`` and its Jacobian ``J_c = U[:, :P]`` satisfy ``‖J_c δ + r_c‖ = ‖J δ + r‖``
 for every step δ and ``‖r_c‖ = ‖r‖`` (U = QᵀB for the thin QR B = [J r] = QU), so
@@ -68,11 +74,15 @@ class NormalBlocks:
                             self.gq + o.gq, self.gk + o.gk, self.sse + o.sse)
 
     @staticmethod
-    def of(img, Jq, Jk, target, weight) -> "NormalBlocks":
+    def of(img, Jq, Jk, target, weight, robust=None) -> "NormalBlocks":
         """The sums of one block from its images ``(n, 4)``, compact Jacobian ``Jq (n, R)``
-        and ``Jk (n, R, 4)`` (``DrjitRenderer.jacobian``), targets and weights ``(n, 4)``."""
+        and ``Jk (n, R, 4)`` (``DrjitRenderer.jacobian``), targets and weights ``(n, 4)``;
+        ``robust`` (a :class:`fit.robust.RobustLoss`) transforms the residuals."""
         w = np.asarray(weight, np.float64)
         res = (np.asarray(img, np.float64) - target) * w
+        if robust is not None:
+            res, d = robust.transform(res)
+            w = w * d
         R = Jq.shape[1]
         Wq = [np.multiply(Jq, w[:, c:c + 1]) for c in range(3)]
         Wk = [np.multiply(Jk[:, :, c], w[:, c:c + 1]) for c in range(4)]
@@ -85,6 +95,23 @@ class NormalBlocks:
         gk = sum(Wk[c].T @ res[:, c] for c in range(4))
         return NormalBlocks(Aqq, np.asarray(Akk).reshape(R, R), Aqk, gq, np.asarray(gk),
                             float(np.sum(res * res)))
+
+    def theta_system(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(H, g, sse)`` over every knot in θ = (q, κ) (index 4k + c): the Gauss–Newton
+        matrix ``H = JᵀJ`` (4R × 4R), the gradient ``g = Jᵀr`` (4R) and ``Σ r²``."""
+        R = self.Akk.shape[0]
+        H = np.zeros((4 * R, 4 * R))
+        g = np.zeros(4 * R)
+        k = 4 * np.arange(R) + 3
+        H[np.ix_(k, k)] = self.Akk
+        g[k] = self.gk
+        for c in range(3):
+            i = 4 * np.arange(R) + c
+            H[np.ix_(i, i)] = self.Aqq[c]
+            H[np.ix_(i, k)] = self.Aqk[c]
+            H[np.ix_(k, i)] = self.Aqk[c].T
+            g[i] = self.gq[c]
+        return H, g, self.sse
 
     def assemble(self, params, z) -> np.ndarray:
         """``G = [J r]ᵀ[J r]`` ((P+1)×(P+1), float64) over the free knots of ``params``
@@ -122,16 +149,40 @@ def ray_blocks(problem, block_rays: int = BLOCK_RAYS) -> list[np.ndarray]:
     return out
 
 
+def prior_gram(problem, lam: float, z, params=None) -> np.ndarray:
+    """``[J_p p]ᵀ[J_p p]`` ((P+1)×(P+1)) of the prior rows ``p = √(λM)·L·θ`` at ``z`` over
+    the free knots (the unknown order of :meth:`NormalBlocks.assemble`)."""
+    par = params or problem.params
+    P = par.n_params
+    G = np.zeros((P + 1, P + 1))
+    if lam <= 0:
+        return G
+    z = np.asarray(z, np.float64)
+    a = np.sqrt(lam * problem.n_residuals)
+    L = problem.prior.matrix()
+    cols = (4 * par.free_index[:, None] + np.arange(4)[None, :]).ravel()
+    dq, dk = par.chain(z)
+    dtheta = np.concatenate([dq, dk[:, None]], axis=1).ravel()
+    Jp = a * L[:, cols] * dtheta[cols][None, :]
+    rp = a * (L @ par.theta(z).ravel())
+    B = np.concatenate([Jp, rp[:, None]], axis=1)
+    return B.T @ B
+
+
 class DrjitModel:
     """Residuals of the free pre-activations ``y`` and their Jacobian, on Dr.Jit (module
-    docstring); ``mode`` is ``"compressed"`` (default) or ``"full"``."""
+    docstring); ``mode`` is ``"compressed"`` (default, the prior of weight ``lam`` inside)
+    or ``"full"`` (image residuals only; the caller appends the prior's). ``robust``: a
+    :class:`fit.robust.RobustLoss` or None."""
 
-    def __init__(self, problem, z_fixed, mode: str = "compressed", block_rays: int = BLOCK_RAYS):
+    def __init__(self, problem, z_fixed, mode: str = "compressed", block_rays: int = BLOCK_RAYS,
+                 *, lam: float = 0.0, robust=None):
         if mode not in ("compressed", "full"):
             raise bad("DrjitModel", "mode", mode, "'compressed' or 'full'")
         self.p = problem
         self.par = problem.params
         self.mode = mode
+        self.lam, self.robust = float(lam), robust
         self.z_fixed = np.asarray(z_fixed, dtype=np.float64)
         self.P = problem.n_params
         self.counts = CallCounts()
@@ -150,6 +201,7 @@ class DrjitModel:
         self.M = int(self.target.size)
         self.out_size = self.P + 1 if mode == "compressed" else self.M
         self._cache: dict = {}
+        self._blocks: dict = {}
         self._evaluated: set = set()
         self.ridge_used = 0
         self.skipped_jvp = 0
@@ -188,10 +240,20 @@ class DrjitModel:
         with blas_threads(1):
             for r, tgt, w in self.blocks:
                 img, Jq, Jk = r.jacobian(q, k)
-                total = total + NormalBlocks.of(img, Jq, Jk, tgt, w)
+                total = total + NormalBlocks.of(img, Jq, Jk, tgt, w, self.robust)
         self.counts.forward += 1
         self.counts.jacobian += 1
         return total
+
+    def blocks_at(self, y) -> NormalBlocks:
+        """:meth:`normal_blocks` at the free pre-activations ``y`` (the last few cached)."""
+        y, key = self._key(y)
+        if key not in self._blocks:
+            while len(self._blocks) >= 4:
+                self._blocks.pop(next(iter(self._blocks)))
+            _, q, k = self.qk(y)
+            self._blocks[key] = self.normal_blocks(q, k)
+        return self._blocks[key]
 
     def compressed(self, y):
         """``(r_c (P+1,), J_c (P+1, P))`` float32 at ``y`` (module docstring; cached)."""
@@ -199,8 +261,8 @@ class DrjitModel:
         hit = self._lookup(key)
         if hit is not None:
             return hit
-        z, q, k = self.qk(y)
-        G = self.normal_blocks(q, k).assemble(self.par, z)
+        z, _, _ = self.qk(y)
+        G = self.blocks_at(y).assemble(self.par, z) + prior_gram(self.p, self.lam, z)
         U = self._cholesky_upper(G)
         P = self.P
         out = (U[:, P].astype(np.float32), np.ascontiguousarray(U[:, :P], dtype=np.float32))
@@ -224,11 +286,21 @@ class DrjitModel:
     def _images(self, q, k):
         return np.concatenate([r.render(q, k) for r, _, _ in self.blocks])
 
+    def raw_residuals(self, y) -> np.ndarray:
+        """The image residuals ``w·(img − target)`` at ``y`` (n, 4), before any robust
+        transform (one primal render)."""
+        _, q, k = self.qk(y)
+        self.counts.forward += 1
+        return (self._images(q, k) - self.target) * self.w
+
     def residual_full(self, y) -> np.ndarray:
         _, q, k = self.qk(y)
         img = self._images(q, k)
         self.counts.forward += 1
-        return ((img - self.target) * self.w).reshape(-1).astype(np.float32)
+        r = (img - self.target) * self.w
+        if self.robust is not None:
+            r = self.robust.transform(r)[0]
+        return r.reshape(-1).astype(np.float32)
 
     def jacobian_T(self, y) -> np.ndarray:
         """Full Jacobian, transposed: float32 (P, M')."""
@@ -241,16 +313,20 @@ class DrjitModel:
             parts = [r.jacobian(q, k) for r, _, _ in self.blocks]
         self.counts.forward += 1
         self.counts.jacobian += 1
+        img = np.concatenate([p[0] for p in parts])
         Jq = np.concatenate([p[1] for p in parts])
         Jk = np.concatenate([p[2] for p in parts])
+        w = self.w
+        if self.robust is not None:
+            w = (w * self.robust.transform((img - self.target) * self.w)[1]).astype(np.float32)
         F = self.par.free_index
         dq, dk = (v.astype(np.float32) for v in self.par.chain(z[F]))
         n = Jq.shape[0]
         JT = np.zeros((F.size, 4, n, 4), dtype=np.float32)
         JqF = np.ascontiguousarray(Jq[:, F].T)  # (nf, n)
         for c in range(3):
-            JT[:, c, :, c] = JqF * dq[:, c:c + 1] * self.w[None, :, c]
-        JT[:, 3] = np.transpose(Jk[:, F, :], (1, 0, 2)) * dk[:, None, None] * self.w[None]
+            JT[:, c, :, c] = JqF * dq[:, c:c + 1] * w[None, :, c]
+        JT[:, 3] = np.transpose(Jk[:, F, :], (1, 0, 2)) * dk[:, None, None] * w[None]
         return self._remember(key, JT.reshape(self.P, self.M))
 
     # -- JAX --------------------------------------------------------------------------

@@ -1,9 +1,9 @@
 """What each solver minimises, as JAX functions of the free pre-activations ``y``.
 
 - :func:`least_squares` — the residual vector for LM/GN on Dr.Jit: the compressed normal
-  equations or the full residuals (:class:`fit.model.DrjitModel`), or the plain JVP
-  bridge (``dvr.jax.jax_render_jvp``); the prior residuals of :mod:`fit.params` are
-  appended;
+  equations (the prior inside) or the full residuals (:class:`fit.model.DrjitModel`), or
+  the plain JVP bridge (``dvr.jax.jax_render_jvp``); for the last two the prior residuals
+  ``√(λM)·L·θ`` of :mod:`fit.params` are appended;
 - :func:`least_squares_jax` — the same residuals rendered by the pure-JAX reference
   (``dvr.verify.reference``), for the renderer comparison;
 - :func:`l2_loss` — the problem's loss L as one scalar (BFGS), gradients from the replayed
@@ -11,9 +11,11 @@
 - :func:`adam_loss` — the DiffDVR loss: mean |image residual| + ``smooth`` × mean over
   knots and channels of (q̂_{k+1} − q̂_k)² with q̂ = q/q_scale.
 
-Each returns an :class:`Objective`: ``fn(y, args) -> (value, None)`` in optimistix's
-convention, how to turn the value into the problem's loss (``loss = raw·loss_scale +
-loss_offset``), and the renderer-pass counts it accumulates.
+Each takes the prior weight ``lam`` (λ of the loss) and an optional robust loss
+(:class:`fit.robust.RobustLoss`, the image residuals ``r`` become ``ψ(r)``) and returns an
+:class:`Objective`: ``fn(y, args) -> (value, None)`` in optimistix's convention, how to turn
+the value into the problem's loss (``loss = raw·loss_scale + loss_offset``), and the
+renderer-pass counts it accumulates.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from dvr.errors import bad
 from dvr.jax import CallCounts, DrjitRenderer, jax_render_jvp, jax_render_vjp
@@ -56,17 +59,30 @@ class Objective:
         return jax.ShapeDtypeStruct(shape, jnp.float32)
 
 
-def _qk(problem, z_fixed):
+def _qk(problem, z_fixed, lam: float = 0.0):
+    """``qk(y) -> (q, κ)`` and ``prior(y) -> √(λM)·L·θ(y)`` in JAX."""
     par = problem.params
     zf = jnp.asarray(z_fixed, jnp.float32)
+    a = float(np.sqrt(max(lam, 0.0) * problem.n_residuals))
 
     def qk(y):
         return par.qk(par.z_of_y(y, zf, jnp), jnp)
 
     def prior(y):
-        return par.prior_residual(par.z_of_y(y, zf, jnp), jnp)
+        return a * problem.prior.residual(par.theta(par.z_of_y(y, zf, jnp), jnp), jnp)
 
     return qk, prior
+
+
+def _image_residual(f, qk, problem, robust):
+    tgt, w = jnp.asarray(problem.res_target), jnp.asarray(problem.res_weight)
+
+    def image_res(y):
+        q, k = qk(y)
+        r = ((f(q, k) - tgt) * w).ravel()
+        return r if robust is None else robust.transform(r, jnp)[0]
+
+    return image_res
 
 
 def _hit_renderer(problem) -> DrjitRenderer:
@@ -74,9 +90,9 @@ def _hit_renderer(problem) -> DrjitRenderer:
                          keep=problem.hit, rays=problem.rays)
 
 
-def _with_prior(problem, z_fixed, image_res, n_image: int, gain: float):
-    _, prior = _qk(problem, z_fixed)
-    n_prior = 4 * (problem.knots - 1) if problem.smoothness > 0 else 0
+def _with_prior(problem, z_fixed, image_res, n_image: int, gain: float, lam: float):
+    _, prior = _qk(problem, z_fixed, lam)
+    n_prior = problem.prior.rank if lam > 0 else 0
 
     def fn(y, args):
         r = image_res(y)
@@ -88,30 +104,28 @@ def _with_prior(problem, z_fixed, image_res, n_image: int, gain: float):
 
 
 def least_squares(problem, z_fixed, jacobian: str = "compressed", gain: float = 1.0,
-                  model: DrjitModel | None = None) -> Objective:
+                  model: DrjitModel | None = None, *, lam: float = 0.0,
+                  robust=None) -> Objective:
     """LM/GN residuals on Dr.Jit (module docstring); ``model`` reuses a
-    :class:`DrjitModel` of the same mode (its cached first Jacobian included)."""
+    :class:`DrjitModel` of the same mode, prior and robust loss (its cached first Jacobian
+    included)."""
     if jacobian not in JACOBIANS:
         raise bad("fit", "jacobian", jacobian, "'compressed' (default), 'full' or 'bridge'")
     if jacobian == "bridge":
         rend = _hit_renderer(problem)
-        f = jax_render_jvp(rend)
         qk, _ = _qk(problem, z_fixed)
-        tgt, w = jnp.asarray(problem.res_target), jnp.asarray(problem.res_weight)
-
-        def image_res(y):
-            q, k = qk(y)
-            return ((f(q, k) - tgt) * w).ravel()
-
-        fn, size = _with_prior(problem, z_fixed, image_res, problem.res_target.size, gain)
-        return _scaled(problem, Objective(fn, size, rend.counts, None, gain=gain))
-    if model is None or model.mode != jacobian:
-        model = DrjitModel(problem, z_fixed, jacobian)
-    fn, size = _with_prior(problem, z_fixed, model.jax_function(), model.out_size, gain)
-    return _scaled(problem, Objective(fn, size, model.counts, model, gain=gain))
+        image_res = _image_residual(jax_render_jvp(rend), qk, problem, robust)
+        fn, size = _with_prior(problem, z_fixed, image_res, problem.res_target.size, gain, lam)
+        return _scaled(problem, Objective(fn, size, rend.counts, None, gain=gain), robust)
+    if model is None or model.mode != jacobian or model.lam != lam or model.robust != robust:
+        model = DrjitModel(problem, z_fixed, jacobian, lam=lam, robust=robust)
+    prior_lam = 0.0 if jacobian == "compressed" else lam  # compressed: the prior is in G
+    fn, size = _with_prior(problem, z_fixed, model.jax_function(), model.out_size, gain, prior_lam)
+    return _scaled(problem, Objective(fn, size, model.counts, model, gain=gain), robust)
 
 
-def least_squares_jax(problem, z_fixed, gain: float = 1.0) -> Objective:
+def least_squares_jax(problem, z_fixed, gain: float = 1.0, *, lam: float = 0.0,
+                      robust=None) -> Objective:
     """The LM residuals rendered by the pure-JAX reference (every image residual)."""
     from dvr.verify import reference
 
@@ -122,38 +136,34 @@ def least_squares_jax(problem, z_fixed, gain: float = 1.0) -> Objective:
     d = jnp.asarray(rays.directions[h], jnp.float32)
     xi = None if st.jitter_seed is None else jnp.asarray(rays.xi[h])
     vol = problem.volume
-    tgt, w = jnp.asarray(problem.res_target), jnp.asarray(problem.res_weight)
 
-    def image_res(y):
-        q, k = qk(y)
-        img = reference.render_rays(grid, q, k, o, d, spacing=vol.spacing, origin=vol.origin,
-                                    step_length=problem.step_length, background=st.background,
-                                    jitter=xi, early_termination=st.early_termination)
-        return ((img - tgt) * w).ravel()
+    def render(q, k):
+        return reference.render_rays(grid, q, k, o, d, spacing=vol.spacing, origin=vol.origin,
+                                     step_length=problem.step_length, background=st.background,
+                                     jitter=xi, early_termination=st.early_termination)
 
-    fn, size = _with_prior(problem, z_fixed, image_res, problem.res_target.size, gain)
-    return _scaled(problem, Objective(fn, size, CallCounts(), None, gain=gain))
+    image_res = _image_residual(render, qk, problem, robust)
+    fn, size = _with_prior(problem, z_fixed, image_res, problem.res_target.size, gain, lam)
+    return _scaled(problem, Objective(fn, size, CallCounts(), None, gain=gain), robust)
 
 
-def _scaled(problem, obj: Objective) -> Objective:
+def _scaled(problem, obj: Objective, robust=None) -> Objective:
     # optimistix reports ½Σr² of the gained residuals; L = that / (M g²) + the misses' part
     obj.loss_scale = 1.0 / (problem.n_residuals * obj.gain ** 2)
-    obj.loss_offset = 0.5 * problem.miss_sse / problem.n_residuals
+    obj.loss_offset = problem.miss_loss(robust)
     return obj
 
 
-def l2_loss(problem, z_fixed, scale: float = 1.0) -> Objective:
+def l2_loss(problem, z_fixed, scale: float = 1.0, *, lam: float = 0.0, robust=None) -> Objective:
     """``scale``·L (the problem's loss) through the replayed adjoint."""
     rend = _hit_renderer(problem)
-    f = jax_render_vjp(rend)
-    qk, prior = _qk(problem, z_fixed)
-    tgt, w = jnp.asarray(problem.res_target), jnp.asarray(problem.res_weight)
-    M, miss_sse, lam = problem.n_residuals, problem.miss_sse, problem.smoothness
+    qk, prior = _qk(problem, z_fixed, lam)
+    image_res = _image_residual(jax_render_vjp(rend), qk, problem, robust)
+    M, offset = problem.n_residuals, problem.miss_loss(robust)
 
     def loss(y, args):
-        q, k = qk(y)
-        r = (f(q, k) - tgt) * w
-        out = 0.5 * (jnp.sum(r * r) + miss_sse) / M
+        r = image_res(y)
+        out = 0.5 * jnp.sum(r * r) / M + offset
         if lam > 0:
             pr = prior(y)
             out = out + 0.5 * jnp.sum(pr * pr) / M

@@ -6,26 +6,31 @@ Unknowns: the knot values of q (R×3) and κ (R) on R uniform knots (``docs/theo
     q_{k,c} = q_scale · softplus(z_{k,c}),   κ_k = κ_scale · softplus(z_{k,3})
 
 ``z`` is ``(R, 4)``; the solvers move ``y = z[free].ravel()`` (the free knots' rows), and
-``z_fixed`` holds the rest. Every function here takes the array module ``xp`` (``numpy``
-or ``jax.numpy``) so the NumPy and the JAX paths share one formula.
+``z_fixed`` holds the rest. θ = (q, κ) flattened the same way (index 4k + c, c = 3 for κ)
+is what the prior and the posterior speak of.
 
-The prior (weight λ ≥ 0) is the residual vector
+**The curvature prior** (:class:`CurvaturePrior`) penalises the second derivative of each
+of the four functions f ∈ {q_R, q_G, q_B, κ} of s, made dimensionless first:
 
-    p(z) = sqrt(λ·M/(R − 1)) · (Δq̂, Δκ̂),   q̂ = q/q_scale = softplus(z[:, :3]), κ̂ likewise
+    κ̃(s) = κ(s)·L̄,   q̃_c(s) = q_c(s)·L̄/peak,
+    prior term of the loss  ½·λ·Σ_f ∫₀¹ (f̃''(s))² ds ≈ ½·λ·Σ_f Σ_{k=1}^{R−2} (Δ²f̃_k)²/h³
 
-(first differences Δ over the knots, all channels), so that ``½‖p‖²/M`` is the prior term
-of the loss ``L = ½·(1/M)·Σ residual² + ½·λ·(1/(R − 1))·Σ (Δq̂)² + (Δκ̂)²`` with M the
-number of image residuals.
+with L̄ the mean path length of the training rays in the box (world units), ``peak`` the
+largest target radiance and h = 1/(R − 1) the knot spacing: κ̃ is an optical depth along a
+typical ray and q̃ the share of the peak radiance that a path of emission q gives, so the
+same λ means the same thing on every scene, whatever its units, and at every knot count.
+Its null space is the linear functions: a linear ramp costs nothing, so knots that no ray
+sees continue their neighbours' line. Every function here takes the array module ``xp``
+(``numpy`` or ``jax.numpy``) so the NumPy and the JAX paths share one formula.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["softplus", "sigmoid", "softplus_inv", "Parametrisation"]
+__all__ = ["softplus", "sigmoid", "softplus_inv", "Parametrisation", "CurvaturePrior"]
 
 
 def softplus(z, xp=np):
@@ -50,15 +55,12 @@ class Parametrisation:
     """The softplus map between pre-activations and knot values (module docstring).
 
     ``free``: bool ``(R,)``, the knots the solver moves; ``q_scale``, ``k_scale``: the
-    scales (radiance per world unit, per world unit); ``smoothness``: λ of the prior;
-    ``n_residuals``: M, the image residual count the prior is normalised by."""
+    scales (radiance per world unit, per world unit)."""
 
     knots: int
     q_scale: float
     k_scale: float
     free: np.ndarray
-    smoothness: float = 0.0
-    n_residuals: int = 1
 
     @property
     def n_params(self) -> int:
@@ -100,16 +102,58 @@ class Parametrisation:
             return z
         return xp.asarray(z_fixed, dtype=y.dtype).at[self.free_index].set(y.reshape(-1, 4))
 
-    # -- the prior ------------------------------------------------------------------------
-    def prior_residual(self, z, xp=np):
-        """``p(z)`` of the module docstring: ``4(R − 1)`` values (empty when λ = 0)."""
-        if self.smoothness <= 0:
-            return xp.zeros((0,), dtype=z.dtype)
-        d = xp.concatenate([xp.diff(softplus(z[:, :3], xp), axis=0).ravel(),
-                            xp.diff(softplus(z[:, 3], xp))])
-        return math.sqrt(self.smoothness * self.n_residuals / (self.knots - 1)) * d
+    def theta(self, z, xp=np):
+        """θ = (q, κ) of pre-activations ``z``, ``(R, 4)`` (columns q_R, q_G, q_B, κ)."""
+        q, k = self.qk(z, xp)
+        return xp.concatenate([q, k[:, None]], axis=1)
 
-    def prior_sse(self, z) -> float:
-        """``Σ (Δq̂)² + (Δκ̂)²`` (NumPy, without λ)."""
-        q, k = softplus(np.asarray(z, np.float64)[:, :3]), softplus(np.asarray(z, np.float64)[:, 3])
-        return float(np.sum(np.diff(q, axis=0) ** 2) + np.sum(np.diff(k) ** 2))
+
+@dataclass(frozen=True)
+class CurvaturePrior:
+    """The curvature prior of the module docstring on R knots; ``length`` is L̄ (world
+    units) and ``peak`` the radiance that makes q dimensionless.
+
+    >>> p = CurvaturePrior(5, length=2.0, peak=1.0)
+    >>> p.matrix().shape          # 4 functions × (R − 2) interior knots, 4R unknowns
+    (12, 20)
+    """
+
+    knots: int
+    length: float
+    peak: float
+
+    @property
+    def units(self) -> np.ndarray:
+        """Per column of θ: what makes it dimensionless (L̄/peak for q, L̄ for κ)."""
+        return np.array([self.length / self.peak] * 3 + [self.length])
+
+    @property
+    def rank(self) -> int:
+        """Rank of the penalty: 4·(R − 2) (its null space is the linear functions)."""
+        return 4 * max(self.knots - 2, 0)
+
+    def matrix(self) -> np.ndarray:
+        """L with ``Σ_f ∫(f̃'')² ds ≈ ‖L·θ‖²`` for θ flattened row-major (index 4k + c):
+        ``L[4i + c, 4j + c] = D2[i, j]·u_c/h^{3/2}`` with D2 the (R−2)×R second
+        difference and u the :attr:`units`."""
+        R = self.knots
+        h = 1.0 / (R - 1)
+        L = np.zeros((self.rank, 4 * R))
+        u = self.units / h ** 1.5
+        for i in range(R - 2):
+            for c in range(4):
+                L[4 * i + c, 4 * i + c] = u[c]
+                L[4 * i + c, 4 * (i + 1) + c] = -2.0 * u[c]
+                L[4 * i + c, 4 * (i + 2) + c] = u[c]
+        return L
+
+    def residual(self, theta, xp=np):
+        """``L·θ`` for θ ``(R, 4)``: the 4·(R − 2) second differences, dimensionless and
+        scaled as :meth:`matrix` (``‖·‖²`` is the curvature integral)."""
+        h = 1.0 / (self.knots - 1)
+        d2 = theta[:-2] - 2.0 * theta[1:-1] + theta[2:]
+        return (d2 * xp.asarray(self.units / h ** 1.5, dtype=theta.dtype)).ravel()
+
+    def energy(self, theta) -> float:
+        """``Σ_f ∫(f̃'')² ds`` of θ ``(R, 4)`` (NumPy)."""
+        return float(np.sum(self.residual(np.asarray(theta, np.float64)) ** 2))

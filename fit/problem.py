@@ -17,21 +17,27 @@ q = q_scale and κ = κ_scale at every knot.
 
 Residuals (all training views, pixels whose ray hits the volume box: the others do not
 depend on the TF, they only add a constant to the loss): ``w·(RGB − RGB*)/peak`` and
-``w·(A − A*)``, with ``peak`` the largest target RGB value and ``w`` optional per-pixel
+``w·(A − A*)``, with ``peak`` the peak target radiance (:func:`fit.targets.peak_radiance`:
+the 99.5th percentile of the pixels' brightest channel) and ``w`` optional per-pixel
 (or per-pixel-and-channel) mask weights ≥ 0. The loss is
 
-    L = ½·(1/M)·Σ residual² + ½·λ·(1/(R − 1))·Σ_k [Σ_c (Δq̂_k,c)² + (Δκ̂_k)²]
+    L = ½·(1/M)·Σ ρ(residual) + ½·λ·Σ_f ∫₀¹ (f̃''(s))² ds
 
-with M the number of image residuals (all pixels × 4 channels) and the prior of
-:mod:`fit.params` (weight λ = ``smoothness``; default 1e-12, a tie-breaker: far too weak
-to move knots that the images determine, it stops rarely sampled neighbouring knots from
-trading values against each other and running into the softplus saturation; 0 turns it
-off).
+with M the number of image residuals (all pixels × 4 channels), ρ(r) = r² (``loss="l2"``)
+or a robust loss (``"huber"``, ``"cauchy"``: :mod:`fit.robust`), and the curvature prior
+of :mod:`fit.params` on the dimensionless q̃ = q·L̄/peak and κ̃ = κ·L̄ (L̄ the mean path
+length of the hit rays). ``smoothness`` is λ, or ``"auto"`` (the default): λ chosen by the
+Gauss–Newton evidence (``fit.evidence``, ``docs/fitting.md``). With a prior every knot is an
+unknown — knots that no ray sees follow their neighbours' straight line; with λ = 0 the
+knots that no training ray samples (less than ``min_knot_weight`` samples of hat weight,
+:func:`fit.sampling.sample_histogram`) are kept fixed at their start value instead
+(:attr:`FitProblem.free`).
 
-Knots that no training ray samples (their hat function has less than ``min_knot_weight``
-samples of weight behind it, :func:`fit.sampling.sample_histogram`) cannot be recovered
-and are kept fixed at their start value; :attr:`FitProblem.free` says which knots are
-unknowns.
+``noise``: the per-pixel standard deviation σ of the targets relative to the peak (a
+number, or an array ``(V, H, W)`` or ``(V, H, W, 4)`` for pixel-dependent noise such as
+Monte Carlo error), in residual units; None (default) estimates it from the residuals.
+Pixel-dependent noise whitens the residuals: their weights are multiplied by σ̄/σ_i (σ̄
+the geometric mean), so ``noise_sigma`` is σ̄ either way.
 """
 
 from __future__ import annotations
@@ -45,9 +51,12 @@ from dvr.errors import bad
 from dvr.model import Camera, Rays, RenderSettings, TransferFunction, Volume, check_knots
 from dvr.render import render
 
-from .params import Parametrisation
-from .sampling import HIST_BINS, sample_histogram
-from .targets import check_images, fibonacci_views, heldout_cameras, load_targets
+from .params import CurvaturePrior, Parametrisation
+from .robust import LOSSES
+from .metrics import tf_error
+from .sampling import HIST_BINS, sample_histogram, visible_histogram
+from .synthetic import SyntheticTargets
+from .targets import check_images, fibonacci_views, heldout_cameras, load_targets, peak_radiance
 
 __all__ = ["FitProblem"]
 
@@ -65,9 +74,12 @@ class FitProblem:
         heldout: held-out views (not fitted) and their targets ``(K, H, W, 4)``.
         true_tf: the ground truth when known (synthetic study), for TF-error metrics.
         init_tf: a starting TF (``init="scene"``); None for the flat start.
-        smoothness: λ of the smoothness prior (0: off; default 1e-12).
+        smoothness: λ of the curvature prior, or ``"auto"`` (default; the evidence).
+        noise: σ of the targets relative to the peak (number or per-pixel array), or
+            None (estimated from the residuals).
+        loss: ``"l2"`` (default), ``"huber"`` or ``"cauchy"``.
         weights: optional mask weights ``(V, H, W)`` or ``(V, H, W, 4)``, ≥ 0.
-        min_knot_weight: a knot with less sampled hat weight than this is fixed.
+        min_knot_weight: with λ = 0, a knot with less sampled hat weight than this is fixed.
     """
 
     volume: Volume
@@ -79,7 +91,9 @@ class FitProblem:
     heldout_targets: np.ndarray | None = None
     true_tf: TransferFunction | None = None
     init_tf: TransferFunction | None = None
-    smoothness: float = 1e-12
+    smoothness: float | str = "auto"
+    noise: float | np.ndarray | None = None
+    loss: str = "l2"
     weights: np.ndarray | None = None
     min_knot_weight: float = 1.0
     description: str = ""
@@ -107,10 +121,15 @@ class FitProblem:
                 raise bad(f, "heldout_targets", None, f"{len(self.heldout)} images for the held-out views")
             self.heldout_targets = check_images(f, "heldout_targets", self.heldout_targets,
                                                  len(self.heldout), H, W)
-        lam = float(self.smoothness)
-        if not (np.isfinite(lam) and lam >= 0):
-            raise bad(f, "smoothness", self.smoothness, "a finite weight λ >= 0")
-        self.smoothness = lam
+        lam = self.smoothness
+        if lam != "auto":
+            if isinstance(lam, bool) or not isinstance(lam, (int, float, np.floating)) \
+                    or not (np.isfinite(lam) and lam >= 0):
+                raise bad(f, "smoothness", lam, "'auto' (the evidence) or a finite weight λ >= 0")
+            self.smoothness = float(lam)
+        if self.loss not in LOSSES:
+            raise bad(f, "loss", self.loss, "one of " + ", ".join(map(repr, LOSSES)))
+        self.noise = self._check_noise(f, self.noise, len(cams), H, W)
         if self.weights is not None:
             w = np.asarray(self.weights, dtype=np.float32)
             if w.shape == (len(cams), H, W):
@@ -124,6 +143,27 @@ class FitProblem:
             if v is not None and not isinstance(v, TransferFunction):
                 raise bad(f, name, v, "a dvr.TransferFunction or None")
         self._prepare()
+
+    @staticmethod
+    def _check_noise(f, noise, V, H, W):
+        if noise is None:
+            return None
+        if np.ndim(noise) == 0:
+            if isinstance(noise, bool) or not (np.isfinite(noise) and noise > 0):
+                raise bad(f, "noise", noise, "None (estimated) or a standard deviation > 0 "
+                                            "relative to the peak radiance")
+            return float(noise)
+        a = np.asarray(noise, dtype=np.float64)
+        if a.shape == (V, H, W):
+            a = np.repeat(a[..., None], 4, axis=3)
+        if a.shape != (V, H, W, 4) or not np.all(np.isfinite(a)) or np.any(a <= 0):
+            raise bad(f, "noise", noise, f"a number > 0 or an array of standard deviations > 0 "
+                                         f"of shape ({V}, {H}, {W}) or ({V}, {H}, {W}, 4)")
+        return a
+
+    @property
+    def auto_smoothness(self) -> bool:
+        return self.smoothness == "auto"
 
     # -- derived quantities -----------------------------------------------------------
     def _prepare(self):
@@ -139,7 +179,7 @@ class FitProblem:
         tg = self.targets.reshape(-1, 4).astype(np.float64)
         bg = np.asarray(self.settings.background, dtype=np.float64)
         emitted = tg[:, :3] - (1 - tg[:, 3:4]) * bg  # C = RGB − T·bg
-        self.peak = float(max(tg[:, :3].max(), 1e-12)) if tg[:, :3].max() > 0 else 1.0
+        self.peak = peak_radiance(tg)
         h = self.hit
         a_mean = float(np.clip(tg[h, 3].mean(), 1e-3, 0.99))
         L_mean = float(self.rays.segment_lengths[h].mean())
@@ -148,8 +188,10 @@ class FitProblem:
         self.q_scale = float(max(self.k_scale * c_mean / a_mean, 1e-6 * self.k_scale))
         counts, edges, kw = sample_histogram(vol, self.rays, self.step_length, HIST_BINS, self.knots)
         self.hist_counts, self.hist_edges, self.knot_weight = counts, edges, kw
-        self.free = kw >= self.min_knot_weight
-        if not self.free.any():
+        observed = kw >= self.min_knot_weight
+        self.free = observed if self.smoothness == 0 else np.ones(self.knots, dtype=bool)
+        self.observed = observed
+        if not observed.any():
             raise bad("FitProblem", "cameras", f"{len(self.cameras)} views",
                       "views whose rays sample the volume")
         # residual weights per pixel-channel (hit rays only), including the 1/peak scale
@@ -157,15 +199,26 @@ class FitProblem:
         if self.weights is not None:
             w *= self.weights.reshape(-1, 4)
         w[:, :3] /= self.peak
+        self.noise_sigma = None
+        if isinstance(self.noise, np.ndarray):
+            sig = self.noise.reshape(-1, 4)
+            ref = float(np.exp(np.mean(np.log(sig[h]))))
+            w *= ref / sig
+            self.noise_sigma = ref
+        elif self.noise is not None:
+            self.noise_sigma = float(self.noise)
         self.res_weight = w[h].astype(np.float32)
+        self.n_data = int(np.count_nonzero(self.res_weight > 0))  # residuals that see θ
         self.res_target = self.targets.reshape(-1, 4)[h]
         self.n_residuals = int(self.rays.count * 4)  # M: every pixel and channel
         miss = ~h
         r_miss = (w[miss] * (np.concatenate([np.broadcast_to(bg, (miss.sum(), 3)),
                                              np.zeros((miss.sum(), 1))], 1) - tg[miss]))
+        self.miss_res = r_miss.ravel()  # residuals of the rays that miss the box (constant)
         self.miss_sse = float(np.sum(r_miss ** 2))  # constant part of Σ residual²
-        self.params = Parametrisation(self.knots, self.q_scale, self.k_scale, self.free,
-                                      self.smoothness, self.n_residuals)
+        self.path_length = L_mean
+        self.params = Parametrisation(self.knots, self.q_scale, self.k_scale, self.free)
+        self.prior = CurvaturePrior(self.knots, L_mean, self.peak)
 
     # -- parameters (fit.params) --------------------------------------------------------
     @property
@@ -196,36 +249,64 @@ class FitProblem:
             return np.zeros((0, self.height, self.width, 4), np.float32)
         return np.stack(render(self.volume, tf, list(cameras), self.settings)).astype(np.float32)
 
-    def loss_from_sse(self, sse_hit: float, prior_sse: float = 0.0) -> float:
-        """L of the module docstring from Σ residual² over hit pixels and the prior's
-        Σ (Δ)² (unweighted)."""
-        R = self.knots
-        return 0.5 * (sse_hit + self.miss_sse) / self.n_residuals + \
-            0.5 * self.smoothness * prior_sse / (R - 1)
+    def visibility(self, tf: TransferFunction | None = None):
+        """``(weights, edges)`` of :func:`fit.sampling.visible_histogram` over the training
+        rays under ``tf`` (default the truth; cached for it)."""
+        tf = self.true_tf if tf is None else tf
+        if tf is None:
+            raise bad("FitProblem.visibility", "tf", None, "a TransferFunction (the problem has no truth)")
+        if tf is self.true_tf and getattr(self, "_true_vis", None) is not None:
+            return self._true_vis
+        out = visible_histogram(self.volume, tf, self.rays, self.settings, HIST_BINS)
+        if tf is self.true_tf:
+            self._true_vis = out
+        return out
+
+    def tf_error(self, tf: TransferFunction, identifiable=None) -> dict | None:
+        """:func:`fit.metrics.tf_error` of ``tf`` against the truth, weighted by what the
+        training images see under the truth (None without a truth)."""
+        if self.true_tf is None:
+            return None
+        w, edges = self.visibility()
+        return tf_error(tf, self.true_tf, w, edges, identifiable)
+
+    def miss_loss(self, robust=None) -> float:
+        """The constant part of the loss L from the rays that miss the box:
+        ``½·Σ ρ(r_miss)/M`` (ρ = r² without a robust loss)."""
+        r = self.miss_res
+        sse = float(np.sum(r * r)) if robust is None else float(np.sum(robust.rho(r)))
+        return 0.5 * sse / self.n_residuals
 
     def summary(self) -> dict:
-        unobs = np.nonzero(~self.free)[0].tolist()
         return {"knots": self.knots, "views": len(self.cameras), "heldout_views": len(self.heldout),
                 "image_size": [self.height, self.width], "pixels": int(self.rays.count),
                 "hit_pixels": int(self.hit.sum()), "unknowns": self.n_params,
                 "q_scale": self.q_scale, "kappa_scale": self.k_scale, "peak": self.peak,
-                "smoothness": self.smoothness, "unobserved_knots": unobs,
+                "path_length": self.path_length, "smoothness": self.smoothness,
+                "noise": self.noise_sigma, "noise_given": self.noise is not None,
+                "loss": self.loss,
+                "unobserved_knots": np.nonzero(~self.observed)[0].tolist(),
+                "fixed_knots": np.nonzero(~self.free)[0].tolist(),
                 "settings": self.settings.as_dict()}
 
     # -- construction -----------------------------------------------------------------
     @staticmethod
     def from_scene(scene, *, targets=None, knots: int = 64, heldout: int | None = None,
-                   views: str = "scene", n_views: int | None = None, smoothness: float = 1e-12,
-                   weights=None, heldout_elevation: float | None = None) -> "FitProblem":
-        """Build the problem of a :class:`dvr.scene.Scene`.
+                   views: str = "scene", n_views: int | None = None,
+                   smoothness: float | str = "auto", noise=None, loss: str = "l2",
+                   weights=None, heldout_elevation: float | None = None,
+                   synthetic: "SyntheticTargets | None" = None) -> "FitProblem":
+        """Build the problem of a :class:`dvr.io.Scene`.
 
         ``targets``: None (synthetic: targets and held-out views rendered from the scene's
-        TF, which becomes ``true_tf``), a directory of ``view_NNN.exr`` (one per training
-        camera; the last ``heldout`` of them are held out, default 2) or an array
-        ``(V, H, W, 4)``. ``views``: ``"scene"`` (the scene's cameras) or ``"fibonacci"``
-        (``n_views`` views on a Fibonacci sphere at the scene cameras' distance; synthetic
-        only). ``heldout`` (synthetic): extra orbit views (default 4) around the scene's
-        cameras, see :func:`heldout_cameras`."""
+        TF, which becomes ``true_tf``, by ``synthetic`` — :class:`fit.synthetic.
+        SyntheticTargets`: which renderer, step and added noise; default dvr itself at the
+        scene's settings), a directory of ``view_NNN.exr`` (one per training camera; the
+        last ``heldout`` of them are held out, default 2) or an array ``(V, H, W, 4)``.
+        ``views``: ``"scene"`` (the scene's cameras) or ``"fibonacci"`` (``n_views`` views
+        on a Fibonacci sphere at the scene cameras' distance; synthetic only). ``heldout``
+        (synthetic): extra orbit views (default 4) around the scene's cameras, see
+        :func:`heldout_cameras`. ``smoothness``, ``noise``, ``loss``: as the fields."""
         f = "FitProblem.from_scene"
         cams = list(scene.cameras)
         scene_cams = cams
@@ -238,8 +319,8 @@ class FitProblem:
         elif n_views is not None and n_views != len(cams):
             raise bad(f, "n_views", n_views, f"None or the scene's view count {len(cams)} (views='scene')")
         W, H = int(scene.width), int(scene.height)
-        common = dict(settings=scene.settings, smoothness=smoothness, knots=knots,
-                      description=str(getattr(scene, "path", "") or ""))
+        common = dict(settings=scene.settings, smoothness=smoothness, knots=knots, noise=noise,
+                      loss=loss, description=str(getattr(scene, "path", "") or ""))
         if targets is None:
             if scene.transfer is None:
                 raise bad(f, "targets", None, "a directory of target images (the scene has no "
@@ -248,9 +329,9 @@ class FitProblem:
             if K < 0:
                 raise bad(f, "heldout", heldout, "an integer >= 0")
             ho = heldout_cameras(scene_cams, K, heldout_elevation)
-            imgs = scene.render(cameras=cams + ho)
-            tg = np.stack(imgs[:len(cams)])
-            ht = np.stack(imgs[len(cams):]) if ho else None
+            imgs = (synthetic or SyntheticTargets()).render(scene, cams + ho)
+            tg = imgs[:len(cams)]
+            ht = imgs[len(cams):] if ho else None
             return FitProblem(scene.volume, cams, tg, heldout=ho, heldout_targets=ht,
                               true_tf=scene.transfer, init_tf=scene.transfer, weights=weights,
                               **common)

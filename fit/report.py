@@ -25,14 +25,51 @@ import numpy as np
 
 from dvr.io import atomic_write_bytes, auto_exposure, save_transfer, tonemap, write_exr, write_png
 
-from .metrics import psnr, ssim, tf_error
+from .metrics import psnr, ssim
 
 __all__ = ["evaluate", "write_report", "plot_tf", "plot_loss", "view_strip"]
 
 TF_NOTE = ("relative L2 error of the fitted q (R, G, B together) and κ against the true TF, "
-           "evaluated at the centres of 1024 bins over s and weighted by the number of "
-           "marcher samples of the training rays in each bin; s values that no training ray "
-           "samples have weight 0: they leave no trace in any image and cannot be recovered")
+           "evaluated at the centres of 1024 bins over s and weighted by the visible path "
+           "length of each bin: Σ over the training rays' samples of T·w (path length times "
+           "the transmittance in front of the sample, under the true TF); s values that no "
+           "ray samples, or only behind opaque material, leave no trace in any image and "
+           "cannot be recovered. worst_knot: the largest error at a knot the images see, "
+           "relative to the weighted RMS of the truth")
+
+
+UNCERTAINTY_NOTE = ("one-sigma values of every knot from the Gauss-Newton posterior "
+                    "(H/σ² + α LᵀL)⁻¹ at the fit (fit.evidence.posterior), σ the noise given "
+                    "or estimated from the residuals; a knot whose sigma exceeds its value "
+                    "is not identifiable")
+
+
+def uncertainty_table(unc) -> dict:
+    """The ``[uncertainty]`` table of ``transfer.toml``: ``absorption`` (R values),
+    ``emission`` (R rows of 3), ``identifiable`` (R booleans) from a posterior dict
+    (``fit.evidence.posterior``); infinite sigmas are written as 1e300."""
+    def num(v):
+        v = float(v)
+        return v if np.isfinite(v) else 1e300
+    return {"absorption": [num(v) for v in unc["absorption"]],
+            "emission": [[num(c) for c in row] for row in unc["emission"]],
+            "identifiable": [bool(b) for b in unc["identifiable"]]}
+
+
+def json_safe(x):
+    """``x`` with NumPy scalars and arrays turned into plain JSON values (NaN → None,
+    ±inf → "inf"/"-inf")."""
+    if isinstance(x, dict):
+        return {str(k): json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple, np.ndarray)):
+        return [json_safe(v) for v in (x.tolist() if isinstance(x, np.ndarray) else x)]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return _finite(x)
+    return x
 
 
 def _finite(x):
@@ -83,15 +120,23 @@ def evaluate(result) -> dict:
         "train": _image_metrics(train, p.targets),
         "heldout": _image_metrics(held, p.heldout_targets) if held is not None else None,
         "tf_error": None,
-        "unobserved_knots": np.nonzero(~p.free)[0].tolist(),
+        "unobserved_knots": np.nonzero(~p.observed)[0].tolist(),
         "seed": result.seed, "init": result.init, "resumed_from": result.resumed_from,
         "options": result.options, "problem": p.summary(),
         "histogram_64": np.add.reduceat(p.hist_counts, np.arange(0, p.hist_counts.size,
                                                                  p.hist_counts.size // 64)).astype(int).tolist(),
     }
+    unc = getattr(result, "uncertainty", None)
+    if unc is not None:
+        out["uncertainty"] = uncertainty_table(unc)
+        out["uncertainty"].update(method=UNCERTAINTY_NOTE, sigma=_finite(unc["sigma"]),
+                                  lam=_finite(unc["lam"]))
+    if getattr(result, "evidence", None):
+        out["evidence"] = json_safe(result.evidence)
     if p.true_tf is not None:
-        e = tf_error(tf, p.true_tf, p.hist_counts, p.hist_edges)
-        out["tf_error"] = {"kappa": _finite(e["kappa"]), "q": _finite(e["q"]), "note": TF_NOTE}
+        e = p.tf_error(tf, None if unc is None else unc["identifiable"])
+        out["tf_error"] = {"kappa": _finite(e["kappa"]), "q": _finite(e["q"]),
+                           "worst_knot": json_safe(e["worst_knot"]), "note": TF_NOTE}
     out["trace"] = [[_finite(h["seconds"]), _finite(h.get("heldout_psnr"))] for h in result.history]
     return out
 
@@ -200,7 +245,11 @@ def write_report(run_dir, result, *, images: bool = True, extra: dict | None = N
     if extra:
         m.update(extra)
     p = result.problem
-    save_transfer(d / "transfer.toml", result.tf)
+    unc = getattr(result, "uncertainty", None)
+    if unc is not None:
+        save_transfer(d / "transfer.toml", result.tf, uncertainty=uncertainty_table(unc))
+    else:
+        save_transfer(d / "transfer.toml", result.tf)
     atomic_write_bytes(d / "metrics.json", (json.dumps(m, indent=1) + "\n").encode())
     title = f"{result.solver}: {result.iterations} iterations, status {result.status}"
     if m.get("tf_error"):

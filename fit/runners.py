@@ -213,8 +213,11 @@ class AdamRunner(AbstractRunner):
 
 def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
                 jacobian: str = "compressed", linear_solver=None, gain: float | None = None,
-                adam_smooth: float = ADAM_SMOOTH) -> AbstractRunner:
-    """The runner of ``solver`` (:data:`SOLVERS`) on ``problem`` from the iterate ``y0``.
+                adam_smooth: float = ADAM_SMOOTH, lam: float = 0.0,
+                robust=None) -> AbstractRunner:
+    """The runner of ``solver`` (:data:`SOLVERS`) on ``problem`` from the iterate ``y0``,
+    with the prior weight ``lam`` and the robust loss ``robust`` (None: least squares;
+    the DiffDVR Adam has its own loss and ignores both).
 
     LM (and LM-JAX) scale the residuals by :func:`fit.model.lm_gain` (``gain``: the value
     a checkpoint recorded, else calibrated here from the first Jacobian, which LM then
@@ -229,14 +232,15 @@ def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
             if solver == "gn":
                 gain = 1.0  # Gauss–Newton is invariant to the residual scale
             else:
-                cal = DrjitModel(problem, z_fixed, "compressed")
+                cal = DrjitModel(problem, z_fixed, "compressed", lam=lam, robust=robust)
                 cal.mark_evaluated(y0)
                 gain = lm_gain(cal, y0)
         if solver == "lm_jax":
-            objective = obj.least_squares_jax(problem, z_fixed, gain)
+            objective = obj.least_squares_jax(problem, z_fixed, gain, lam=lam, robust=robust)
         else:
             reuse = cal if jacobian == "compressed" else None
-            objective = obj.least_squares(problem, z_fixed, jacobian, gain, reuse)
+            objective = obj.least_squares(problem, z_fixed, jacobian, gain, reuse, lam=lam,
+                                          robust=robust)
         if cal is not None and objective.model is not cal:
             objective.calibration = cal.counts  # replays that only set the gain
         ls = linear_solver if linear_solver is not None else lx.Normal(lx.Cholesky())
@@ -246,6 +250,7 @@ def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
     if solver == "bfgs":
         # optimistix BFGS starts from an identity inverse Hessian, so the loss should have
         # O(1) curvature: minimise M·L (L itself gave 1e-4 steps)
-        objective = obj.l2_loss(problem, z_fixed, scale=float(problem.n_residuals))
+        objective = obj.l2_loss(problem, z_fixed, scale=float(problem.n_residuals), lam=lam,
+                                robust=robust)
         return OptxRunner(optx.BFGS(rtol=rtol, atol=atol), objective, y0)
     return AdamRunner(obj.adam_loss(problem, z_fixed, adam_smooth), y0)

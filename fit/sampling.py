@@ -1,18 +1,28 @@
-"""Where the training rays sample s: the histogram behind every TF-error metric and the
-knot weights that decide which knots a fit can recover.
+"""Where the training rays sample s, and how much of it the images can see.
 
-:func:`sample_histogram` replays the marcher's step placement (``docs/theory.md`` §5.3:
-boundaries ``b_0 = t_start``, ``b_i = min(t_start + (i − ξ)Δ, t_far)``, samples at the
-midpoints) in NumPy over the rays that hit the box and bins the trilinear s values.
+- :func:`sample_histogram` replays the marcher's step placement (``docs/theory.md`` §5.3:
+  boundaries ``b_0 = t_start``, ``b_i = min(t_start + (i − ξ)Δ, t_far)``, samples at the
+  midpoints) in NumPy over the rays that hit the box and bins the trilinear s values —
+  geometry only, no transfer function; its knot weights decide which knots a fit without
+  a prior can recover.
+- :func:`visible_histogram` weights every sample by what the images see of it, ``T·w``
+  (path length times the transmittance in front of it, under a transfer function; a
+  Dr.Jit pass, ``dvr.march.passes.visibility``): samples behind opaque material leave no
+  trace in any image, so they carry no weight in the TF-error metric
+  (``fit.metrics.tf_error``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+import drjit as dr
+
+from dvr.march import (MarchSettings, VolumeRays, device_grid, device_rays, pack_table, types,
+                       visibility)
 from dvr.model import Rays, Volume, sample_trilinear_np
 
-__all__ = ["sample_histogram", "HIST_BINS"]
+__all__ = ["sample_histogram", "visible_histogram", "HIST_BINS"]
 
 #: bins of the sampled-value histogram over s ∈ [0, 1]
 HIST_BINS = 1024
@@ -56,3 +66,18 @@ def sample_histogram(volume: Volume, rays: Rays, step_length: float, bins: int =
             kw += np.bincount(k, weights=1 - f, minlength=knots)
             kw += np.bincount(k + 1, weights=f, minlength=knots)
     return counts, edges, kw
+
+
+def visible_histogram(volume: Volume, tf, rays: Rays, settings, bins: int = HIST_BINS):
+    """``(weights (bins,), edges (bins + 1,))``: Σ over the samples of ``rays`` in each bin
+    of s of ``T·w`` (world units) under ``tf`` (module docstring)."""
+    m = types()
+    st = MarchSettings.of(volume, tf.knots, settings)
+    with dr.suspend_grad():
+        table = pack_table(m, m.Float(tf.emission.ravel().astype(np.float32)),
+                           m.Float(tf.absorption.astype(np.float32)))
+        out = dr.zeros(m.Float, int(bins))
+        path = VolumeRays(m, device_grid(volume, m), device_rays(rays, m), st)
+        visibility(m, path, table, tf.knots, int(bins), out)
+        w = out.numpy().astype(np.float64)
+    return w, np.linspace(0.0, 1.0, int(bins) + 1)

@@ -19,7 +19,20 @@ from dvr.errors import bad
 from dvr.model import Camera, fibonacci_sphere, orbit
 
 __all__ = ["load_targets", "target_files", "check_images", "heldout_cameras",
-           "fibonacci_views"]
+           "fibonacci_views", "peak_radiance", "PEAK_PERCENTILE"]
+
+#: the percentile of the pixels' brightest channel that defines the peak radiance
+PEAK_PERCENTILE = 99.5
+
+
+def peak_radiance(images) -> float:
+    """The peak radiance of target images ``(..., H, W, 3|4)``: the
+    :data:`PEAK_PERCENTILE`-th percentile of every pixel's largest RGB value — the unit of
+    the fit's residuals and of noise levels. A percentile, not the maximum, so that a few
+    hot pixels (up to 0.5 % of them) do not set it; 1 for a black image."""
+    a = np.asarray(images, dtype=np.float64)[..., :3].max(axis=-1).ravel()
+    p = float(np.percentile(a, PEAK_PERCENTILE)) if a.size else 0.0
+    return p if p > 0 else 1.0
 
 _VIEW_RE = re.compile(r"^view_(\d+)\.exr$")
 

@@ -11,7 +11,8 @@
 
 from .backend import (Ray, backend, device_floats, device_grid, device_rays, rgba_numpy,
                       set_backend, types)
-from .passes import EA, JACOBIAN_COLUMNS, Material, adjoint, jacobian, primal, tangent
+from .passes import (EA, JACOBIAN_COLUMNS, Material, adjoint, jacobian, primal, tangent,
+                     visibility)
 from .paths import Segments, VolumeRays
 from .settings import MarchSettings
 from .step import ea_step, gather_hat, pack_table, phi_series, sample_s, scatter_hat, tf_lookup
@@ -20,4 +21,4 @@ __all__ = ["EA", "JACOBIAN_COLUMNS", "MarchSettings", "Material", "Ray", "Segmen
            "VolumeRays", "adjoint", "backend", "device_floats", "device_grid", "device_rays",
            "ea_step", "gather_hat", "jacobian", "pack_table", "phi_series", "primal",
            "rgba_numpy", "sample_s", "scatter_hat", "set_backend", "tangent", "tf_lookup",
-           "types"]
+           "types", "visibility"]

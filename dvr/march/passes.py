@@ -14,7 +14,10 @@ EA uses (q, κ) as they are; shading modulates them) and applies the step's form
 - :func:`tangent` → ``(dC, dlogT_end)``, forward mode for tangents of the table and/or
   the grid;
 - :func:`jacobian` — every ray's derivative with respect to every knot in one replay
-  (each sample touches the two knots of its segment).
+  (each sample touches the two knots of its segment);
+- :func:`visibility` — how much of each s value the images see: every sample's weight
+  ``T·w`` (its path length, with the attenuation inside the step, times the transmittance
+  in front of it) added to a histogram over s.
 
 Mitsuba's PRB integrators serve primal and adjoint from one ``sample()``; here the
 step's pieces (sample, TF, weights, adjoint and tangent terms) are shared functions and
@@ -29,7 +32,8 @@ from ..errors import bad
 from .step import (adjoint_terms, contribute, ea_step, gather_hat, scatter_hat, tangent_terms,
                    tf_lookup)
 
-__all__ = ["Material", "EA", "primal", "adjoint", "tangent", "jacobian", "JACOBIAN_COLUMNS"]
+__all__ = ["Material", "EA", "primal", "adjoint", "tangent", "jacobian", "visibility",
+           "JACOBIAN_COLUMNS"]
 
 
 class Material:
@@ -179,3 +183,23 @@ def jacobian(m, path, table, knots: int, background, final, jac, ray_index):
 
     dr.while_loop(state=(m.UInt32(0), m.Array3f(0.0), m.Float(1.0)),
                   cond=lambda i, c, T: path.alive(i, T), body=body, label="dvr_jacobian")
+
+
+def visibility(m, path, table, knots: int, bins: int, out):
+    """Add every sample's ``T·w`` (world units: ``w = δ·φ(κδ)``, T the transmittance in
+    front of the step) to ``out[bin(s)]`` (a zeroed Float of ``bins``, bin ``⌊s·bins⌋``).
+    Occluded samples add almost nothing: they leave no trace in any image. Summed over the
+    samples of a bin it is ``∂RGB/∂q`` of a constant emission on that bin."""
+    nb = int(bins)
+
+    def body(i, T):
+        active = path.alive(i, T)
+        smp = path.sample(i, active)
+        _, _, val, _ = tf_lookup(m, table, smp.s, knots, active)
+        stp = ea_step(m, val.w, smp.delta)
+        b = dr.minimum(m.UInt32(dr.clip(smp.s, 0.0, 1.0) * float(nb)), nb - 1)
+        dr.scatter_add(out, T * stp.w, b, active)
+        return i + 1, dr.select(active, T * stp.att, T)
+
+    dr.while_loop(state=(m.UInt32(0), m.Float(1.0)), cond=lambda i, T: path.alive(i, T),
+                  body=body, label="dvr_visibility")

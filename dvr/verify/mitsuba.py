@@ -715,3 +715,42 @@ def write_mitsuba_scene(scene, out_dir, *, spp: int = 256, albedo: float = 0.0,
         atomic_write_bytes(out / name, dict_to_xml(d).encode())
         paths.append(out / name)
     return paths
+
+
+def render_point_rays(volume: Volume, tf: TransferFunction, origins, directions, *, spp: int,
+                      batches: int = 16, background=(0.0, 0.0, 0.0), seed: int = 0,
+                      alpha: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Mitsuba's ``dvr_emission`` estimate along given rays (no pixel filter: exactly the
+    rays dvr traces, e.g. pixel centres), ``spp`` samples each in ``batches`` independent
+    batches. Returns ``(mean (N, 3), standard error of the mean (N, 3))`` of the radiance
+    ``C + T·background`` — or, with ``alpha``, of ``A = 1 − T`` in every channel (the same
+    integrator with no emission in front of a white background estimates T by ratio
+    tracking)."""
+    mi = load_mitsuba()
+    o = np.asarray(origins, dtype=np.float64)
+    d = np.asarray(directions, dtype=np.float64)
+    B = int(batches)
+    if B < 2 or int(spp) < B:
+        raise bad("render_point_rays", "batches", batches, f"2 <= batches <= spp ({spp})")
+    if alpha:
+        tf = TransferFunction(np.zeros_like(tf.emission), tf.absorption)
+        background = (1.0, 1.0, 1.0)
+    cam = Camera(tuple(volume.center + volume.diagonal), tuple(volume.center))  # unused sensor
+    scene = mi.load_dict(mitsuba_scene_dict(volume, tf, cam, spp=1, background=background,
+                                            integrator="dvr_emission"))
+    integ = scene.integrator()
+    n, per = o.shape[0], int(spp) // B
+    ray = mi.Ray3f(mi.Point3f(*np.repeat(o, per, 0).T.astype(np.float32)),
+                   mi.Vector3f(*np.repeat(d, per, 0).T.astype(np.float32)))
+    out = []
+    for b in range(B):
+        sampler = mi.load_dict({"type": "independent", "sample_count": 1})
+        sampler.seed(int(seed) * B + b, n * per)
+        L, _, _ = integ.sample(scene, sampler, ray)
+        L = np.stack([np.asarray(L[c], dtype=np.float64) for c in range(3)], 1)
+        out.append(L.reshape(n, per, 3).mean(1))
+    out = np.stack(out)
+    mean, se = out.mean(0), out.std(0, ddof=1) / np.sqrt(B)
+    if alpha:
+        mean = 1.0 - mean
+    return mean, se

@@ -11,7 +11,6 @@ import pytest
 
 from dvr.io import scene_from_dict
 from fit import cli as fit_cli
-from fit.metrics import tf_error
 from fit.problem import FitProblem
 
 R = 8
@@ -61,9 +60,10 @@ def scene_file(tmp_path) -> Path:
 
 @pytest.fixture
 def tf_err():
-    """``tf_err(result, problem)``: the histogram-weighted TF errors of a fit."""
+    """``tf_err(result, problem)``: the TF errors of a fit, weighted by the visible path
+    length under the truth (``FitProblem.tf_error``)."""
     def err(res, problem):
-        return tf_error(res.tf, problem.true_tf, problem.hist_counts, problem.hist_edges)
+        return problem.tf_error(res.tf)
     return err
 
 

@@ -2,7 +2,7 @@
 
 Stated tolerances (histogram-weighted relative L2 TF error, ``fit.metrics.tf_error``):
 LM and GN without the prior recover the TF exactly up to float32 round-off (< 1e-4);
-with the default tie-breaker prior LM stays within 1e-3; BFGS (first-order curvature from
+with the default prior (λ from the evidence) LM stays within 1e-3; BFGS (first-order curvature from
 gradients only) stalls early (< 0.3, held-out PSNR > 35 dB); Adam (DiffDVR protocol, 200
 iterations, L1 + 0.4 × RGB smoothness, random start) only has to reduce its loss and get
 κ within 0.2 (its prior biases q). The three Jacobian paths and LM-JAX take the same
@@ -30,7 +30,7 @@ def test_second_order_recovers_exactly(exact_problem, solver, tf_err):
 
 
 def test_lm_with_default_prior(problem, tf_err):
-    assert problem.smoothness == 1e-12
+    assert problem.smoothness == "auto"  # the evidence chooses λ
     res = fit(problem, "lm", progress=False)
     e = tf_err(res, problem)
     assert e["kappa"] < 1e-3 and e["q"] < 1e-3, e
