@@ -34,6 +34,9 @@ from pathlib import Path
 
 from dvr.errors import bad
 
+from .robust import LOSSES
+from .synthetic import RENDERERS, SyntheticTargets
+
 _F = "dvr fit"
 
 
@@ -63,9 +66,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     a("--overwrite", action="store_true",
       help="start again in a RUN_DIR that holds a run: the files a fit writes there are "
            "removed first (other files stay)")
-    a("--smoothness", type=float, default=1e-12, metavar="LAMBDA",
-      help="weight of the squared-first-difference prior on q and κ (a tie-breaker for "
-           "rarely sampled knots; 0: off)")
+    a("--smoothness", type=_smoothness, default="auto", metavar="LAMBDA",
+      help="weight λ of the curvature prior on q and κ (dimensionless, see docs/fitting.md), "
+           "or 'auto': chosen by the Gauss-Newton evidence; 0: no prior (unseen knots fixed)")
+    a("--noise", type=float, metavar="SIGMA",
+      help="the targets' per-pixel noise standard deviation relative to the peak radiance "
+           "(default: estimated from the residuals)")
+    a("--loss", choices=LOSSES, default="l2",
+      help="image loss: l2, or huber / cauchy for outliers such as hot pixels")
+    a("--target-renderer", choices=RENDERERS, default="dvr",
+      help="synthetic targets (no --targets): rendered by dvr at the scene's step, or by the "
+           "independent JAX reference in float64 at a finer step")
+    a("--target-step", type=float, metavar="S",
+      help="synthetic targets: their step (fraction of the smallest voxel spacing; default the "
+           "scene's for dvr, a fifth of it for the reference)")
+    a("--target-noise", type=float, default=0.0, metavar="SIGMA",
+      help="synthetic targets: Gaussian noise added, relative to the peak radiance")
+    a("--target-seed", type=int, default=0, metavar="N", help="synthetic targets: noise seed")
     a("--heldout", type=int, metavar="K",
       help="held-out views (default: synthetic: K = 4 extra orbit views; --targets: the "
            "last K = 2 target views)")
@@ -108,7 +125,11 @@ def check_arguments(args) -> None:
         raise bad(_F, "--knots", args.knots, "an integer R >= 2")
     _number("--max-steps", args.max_steps, kind=int, low=1)
     _number("--time-budget", args.time_budget, strict=True, what="seconds > 0")
-    _number("--smoothness", args.smoothness, what="a finite weight >= 0")
+    _number("--noise", args.noise, strict=True,
+            what="a standard deviation > 0 relative to the peak")
+    _number("--target-noise", args.target_noise, what="a standard deviation >= 0")
+    _number("--target-step", args.target_step, strict=True,
+            what="a finite fraction > 0 of the smallest voxel spacing")
     _number("--heldout", args.heldout, kind=int)
     _number("--n-views", args.n_views, kind=int, low=1,
             what="an integer >= 1 (views on the Fibonacci sphere)")
@@ -138,9 +159,30 @@ def build_problem(args):
     if args.targets is None and scene.transfer is None:
         raise bad(_F, "--targets", None, "a target folder (the scene has no [transfer] table "
                                          "to render synthetic targets from)")
+    synthetic = None
+    if args.targets is None:
+        synthetic = SyntheticTargets(args.target_renderer, args.target_step, args.target_noise,
+                                     args.target_seed)
+    elif (args.target_renderer, args.target_step, args.target_noise) != ("dvr", None, 0.0):
+        raise bad(_F, "--target-renderer", args.target_renderer,
+                  "no --target-* options with --targets (they make synthetic targets)")
     return FitProblem.from_scene(scene, targets=args.targets, knots=args.knots,
                                  heldout=args.heldout, views=args.views, n_views=args.n_views,
-                                 smoothness=args.smoothness)
+                                 smoothness=args.smoothness, noise=args.noise, loss=args.loss,
+                                 synthetic=synthetic)
+
+
+def _smoothness(text: str):
+    """``--smoothness``: 'auto' or a number >= 0 (argparse type)."""
+    if text == "auto":
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"got {text!r}; valid: 'auto' or a number >= 0") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"got {text!r}; valid: 'auto' or a number >= 0")
+    return v
 
 
 def _targets_inside(args, out: Path) -> bool:

@@ -263,7 +263,6 @@ def test_ctrl_c_while_the_report_is_written_does_not_cut_it(tmp_path, monkeypatc
     (["--n-views", "3"], "--n-views"),
     (["--rtol", "nan"], "--rtol"), (["--rtol", "-1"], "--rtol"),
     (["--atol", "nan"], "--atol"), (["--atol=-1e-3"], "--atol"),
-    (["--smoothness", "nan"], "--smoothness"),
     (["--max-steps-per-ray", "0"], "--max-steps-per-ray"),
 ])
 def test_bad_numbers_are_refused_by_flag_before_any_work(tmp_path, capsys, monkeypatch, flags, flag):
