@@ -21,7 +21,8 @@ the callback — in every case the best iterate is kept.
 converges or stalls, then λ moves to the evidence's fixed point at the solution
 (:func:`fit.evidence.evidence`) and the solver restarts there, until λ changes by less
 than 25 % (at most :data:`MAX_ROUNDS` rounds; the first λ is :func:`fit.evidence.
-initial_lambda`). A robust loss with unknown noise takes its scale ``c = k·σ̂`` from the
+initial_lambda` from the flat start, a continuation, and the evidence at the start for
+``init="scene"``). A robust loss with unknown noise takes its scale ``c = k·σ̂`` from the
 residuals' median absolute deviation (σ̂ = 1.4826·MAD) at the start and again at the end
 of each round. Losses of different rounds are different functions: the best iterate
 is the best of the last round. At the end, :func:`fit.evidence.posterior` gives every
@@ -240,7 +241,11 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         lam = 0.0 if solver == "adam" else problem.smoothness
         if solver != "adam" and problem.auto_smoothness:
             extra_models.append(_model(problem, z_fixed, 0.0, None))
-            lam = initial_lambda(problem, extra_models[-1].blocks_at(y0))
+            blocks0 = extra_models[-1].blocks_at(y0)
+            lam = initial_lambda(problem, blocks0)
+            if init == "scene":  # a start that may be right already: its own evidence
+                lam = evidence(problem, blocks0, problem.params.theta(z0), lam,
+                               problem.noise_sigma).lam
 
     def robust_of(c):
         return None if (kind is None or c is None) else RobustLoss(kind, float(c))

@@ -17,7 +17,8 @@ def test_cli_synthetic_then_targets(tmp_path, cli_args, scene_file):
         assert (out / f).is_file(), f
     m = json.loads((out / "metrics.json").read_text())
     assert m["tf_error"]["kappa"] < 1e-3 and m["heldout"]["psnr"] > 60 and m["train"]["ssim"] > 0.999
-    assert set(m["renderer_calls"]) == {"forward", "adjoint", "jvp", "jacobian"}
+    assert {"forward", "adjoint", "jvp", "jacobian"} <= set(m["renderer_calls"]) <= {
+        "forward", "adjoint", "jvp", "jacobian", "calibration_jacobian"}
     assert len(m["trace"]) == m["iterations"]
     # refit from the written targets: the scene TF is only a start point now
     out2 = tmp_path / "tg"
