@@ -71,43 +71,45 @@ FIT_OWNED = Owned([p.pattern for p in FIT_REPORT.patterns] + [r"checkpoint\.npz"
 RENDER_OWNED = Owned((r"view_\d{3,}\.exr", r"view_\d{3,}\.png"), ".dvr-render-")
 
 
+def _why_not_writable(p: Path) -> str | None:
+    """Why no folder ``p`` can be written (None: it can): a file in the way, or the
+    error of making a probe folder in ``p`` or its nearest existing parent."""
+    try:
+        if p.exists() and not p.is_dir():
+            return f"{str(p)!r} is a file"
+        anc = p.absolute()
+        while not anc.exists() and anc != anc.parent:
+            anc = anc.parent
+        if not anc.is_dir():
+            return f"{str(anc)!r} is a file, so no folder can be made under it"
+    except OSError as e:  # e.g. a path under a folder we may not read
+        return f"it cannot be read: {e.strerror or e}"
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".dvr-probe-", dir=anc))
+    except OSError as e:
+        return f"{str(anc)!r} cannot be written: {e.strerror or e}"
+    return None
+
+
 def writable_dir(cmd: str, flag: str, path) -> Path:
     """``path`` as a ``Path`` if it is a folder, or can be created as one, that this
     process can write; else ``ValueError`` naming ``cmd``, ``flag``, the path and why.
     Nothing is left behind (the probe folder is removed; no folder is created)."""
     p = Path(path)
-    try:
-        if p.exists() and not p.is_dir():
-            raise bad(cmd, flag, str(path), "a folder (this path is a file)")
-        anc = p.absolute()
-        while not anc.exists() and anc != anc.parent:
-            anc = anc.parent
-        if not anc.is_dir():
-            raise bad(cmd, flag, str(path),
-                      f"a folder path ({str(anc)!r} is a file, so no folder can be made under it)")
-    except OSError as e:  # e.g. a path under a folder we may not read
-        raise bad(cmd, flag, str(path), f"a folder path that can be read ({e.strerror or e})") from None
-    try:
-        os.rmdir(tempfile.mkdtemp(prefix=".dvr-probe-", dir=anc))
-    except OSError as e:
-        where = "it" if anc == p.absolute() else repr(str(anc))
-        raise bad(cmd, flag, str(path),
-                  f"a folder that can be written ({where}: {e.strerror or e})") from None
+    why = _why_not_writable(p)
+    if why is not None:
+        raise bad(cmd, flag, str(path), f"a folder that can be written or created ({why})")
     return p
 
 
 def writable_file(cmd: str, flag: str, path) -> Path:
-    """``path`` as a ``Path`` if a file can be written there (its folder is, or can be
-    made, writable: :func:`writable_dir`; the path is not a folder); else ``ValueError``
-    naming ``cmd``, ``flag`` and the path. Nothing is created."""
+    """``path`` as a ``Path`` if a file can be written there (not a folder; its folder
+    is, or can be made, writable); else ``ValueError`` naming ``cmd``, ``flag``, the path
+    and why. Nothing is created."""
     p = Path(path)
-    if p.is_dir():
-        raise bad(cmd, flag, str(path), "a file path (this path is a folder)")
-    try:
-        writable_dir(cmd, flag, p.parent if str(p.parent) else Path("."))
-    except ValueError as e:
-        raise bad(cmd, flag, str(path), "a file in a folder that can be written ("
-                  + str(e).split("valid: ", 1)[-1] + ")") from None
+    why = "this path is a folder" if p.is_dir() else _why_not_writable(p.absolute().parent)
+    if why is not None:
+        raise bad(cmd, flag, str(path), f"a file path in a folder that can be written ({why})")
     return p
 
 

@@ -110,8 +110,8 @@ def test_render_settings_bound_the_steps_per_ray():
 # -- item 5: tracebacks become one line ------------------------------------------------------------
 @pytest.mark.parametrize("cmd,out,why", [
     (cmd, out, why) for cmd in ("fit", "mitsuba-scene", "render")
-    for out, why in (("/sys/x", "can be written"), ("{d}/afile/x", "is a file"),
-                     ("{d}/afile", "this path is a file"))
+    for out, why in (("/sys/x", "'/sys' cannot be written"), ("{d}/afile/x", "is a file, so no folder"),
+                     ("{d}/afile", "afile' is a file"))
     if (cmd, out) != ("render", "{d}/afile")])  # (that one was always refused)
 def test_unwritable_out_is_refused_before_any_work(files, capsys, cmd, out, why):
     rc, err = _run(capsys, cmd, files / "s.toml", "--out", out.format(d=files))
@@ -173,7 +173,7 @@ def test_gradcheck_json_that_cannot_be_written_is_refused_before_the_work(files,
         raise AssertionError("the check ran before --json was checked")
 
     monkeypatch.setattr(cmd, "gradcheck", no_work)
-    for path, why in (("/sys/x.json", "can be written"), (f"{files}/afile/x.json", "is a file"),
+    for path, why in (("/sys/x.json", "cannot be written"), (f"{files}/afile/x.json", "afile' is a file"),
                       (str(files), "this path is a folder")):
         line = _one_line_error(*_run(capsys, "gradcheck", files / "s.toml", "--json", path), "gradcheck")
         assert "'--json'" in line and why in line, line
