@@ -10,6 +10,8 @@ strict: true
 
 theme:
   name: material
+  # no Google Fonts: the site must work offline (the browser test fails on any failed request)
+  font: false
   features:
     - navigation.sections
     - navigation.top
@@ -66,10 +68,22 @@ markdown_extensions:
   - toc:
       permalink: true
   - pymdownx.details
+  # $...$ and $$...$$ equations, typeset in the browser by the vendored KaTeX below
+  - pymdownx.arithmatex:
+      generic: true
   - pymdownx.superfences
   - pymdownx.snippets:
       base_path: [docs, .]
       check_paths: true
+
+# KaTeX served from the site itself (docs/assets/katex/VENDORED.txt says which version and
+# where from): no CDN, so the typeset equations work offline
+extra_css:
+  - assets/katex/katex.min.css
+extra_javascript:
+  - assets/katex/katex.min.js
+  - assets/katex/contrib/auto-render.min.js
+  - assets/javascripts/katex.js
 
 plugins:
   - search
