@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Idempotent set-up: a libLLVM that Dr.Jit accepts (>= 16), a virtual environment in
-# .venv at the repository root, and the project installed into it (editable).
+# Idempotent set-up: a libLLVM that Dr.Jit accepts (>= 16), Debian's chromium for the
+# browser tests, a virtual environment in .venv at the repository root, and the project
+# installed into it (editable).
 # Sourced by scripts/main.sh and scripts/test.sh; safe to run again.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -47,6 +48,24 @@ MSG
     fi
 fi
 export DRJIT_LIBLLVM_PATH="$LLVM"
+
+# Headless Chromium for the browser tests (tests/browser.py: the docs site and the fit
+# report opened as a reader opens them). Not needed to render or fit; the tests fail
+# without it, so install it where we can and say how otherwise.
+if [ ! -x /usr/bin/chromium ] && [ -z "${DVR_CHROMIUM:-}" ]; then
+    if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
+        echo "[dvr setup] installing chromium with apt-get (for the browser tests)" >&2
+        { apt-get update -qq >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } \
+            || echo "[dvr setup] WARNING: apt-get install chromium failed; the browser tests will fail" >&2
+    else
+        cat >&2 <<'MSG'
+[dvr setup] NOTE: no /usr/bin/chromium: the browser tests (tests/docs/test_browser.py,
+tests/fit/test_report.py) will fail until it is installed. Debian/Ubuntu, as root:
+  apt-get update && apt-get install chromium
+or point DVR_CHROMIUM at a Chromium/Chrome binary. Rendering and fitting do not need it.
+MSG
+    fi
+fi
 
 PY="${PYTHON:-python3}"
 if [ ! -x .venv/bin/python ]; then
