@@ -9,10 +9,11 @@ starting point (``--init scene``) and the last ``--heldout K`` (default 2) views
 out of the fit for validation.
 
 Writes ``RUN_DIR/transfer.toml``, ``metrics.json``, ``fit_tf.png``, ``fit_loss.png``,
-``views/*.png``, ``fitted/*.exr`` (``fit.report``) and ``checkpoint.npz`` after every
-iteration; ``--resume`` continues from it. Ctrl-C stops after the current iteration (a
-second one at once), writes the best result and exits with status 130. Prints the run
-folder at the end.
+``views/*.png``, ``fitted/*.exr``, ``report.html`` (``fit.report``, ``fit.html_report``)
+and ``checkpoint.npz`` after every iteration; ``--resume`` continues from it (and rewrites
+the report). Ctrl-C stops after the current iteration (a second one at once), writes the
+best result and exits with status 130. Prints the run folder and then the report page
+``RUN_DIR/report.html``: the last line of stdout is the report's path.
 """
 
 from __future__ import annotations
@@ -109,7 +110,8 @@ def run(args, callback=None) -> int:
                  resume=args.resume, callback=callback, progress=not args.no_progress,
                  jacobian=args.jacobian)
     m = write_report(out, result, images=not args.no_images,
-                     extra={"scene": str(args.scene), "targets": args.targets})
+                     extra={"scene": str(args.scene), "targets": args.targets,
+                            "argv": list(sys.argv), "cli_options": vars(args)})
     line = (f"[fit] {result.solver}: {result.iterations} iterations ({result.status}), "
             f"loss {result.best_loss:.4g}")
     if m.get("heldout"):
@@ -117,7 +119,8 @@ def run(args, callback=None) -> int:
     if m.get("tf_error"):
         line += f", TF error κ {m['tf_error']['kappa']:.3g} q {m['tf_error']['q']:.3g}"
     print(line, file=sys.stderr)
-    print(out)
+    print(out)  # the run folder, then the report page: the last line of stdout
+    print(out / m["report"])
     return 130 if result.status == "interrupted" else 0
 
 

@@ -7,12 +7,17 @@
 - ``metrics.json`` — see :func:`evaluate` (solver, iterations, renderer calls, times,
   loss, PSNR/SSIM on training and held-out views, TF errors);
 - ``fit_tf.png`` — recovered (and true) q per channel and κ over s, with the histogram
-  of sampled s values behind them and the unobserved ranges shaded;
-- ``fit_loss.png`` — loss and held-out PSNR per iteration;
-- ``views/train_NNN.png``, ``views/heldout_NNN.png`` — strips of target | fitted |
-  10 × |difference| (RGB, one exposure per view: that of the target);
+  of sampled s values behind them, the unobserved ranges shaded and, when the result
+  carries an ``uncertainty`` (one-sigma values per knot), ±1σ bands and the knots that are
+  not identifiable;
+- ``fit_loss.png`` — loss and held-out PSNR against solver time (iterations on top);
+- ``views/train_NNN.png``, ``views/heldout_NNN.png`` — one figure per view with titled
+  panels: target | fit (one exposure: the target's) | signed error with a colour bar |
+  log₁₀ |error| with a colour bar (errors relative to the view's peak radiance);
 - ``fitted/view_NNN.exr`` (and ``targets/view_NNN.exr`` for synthetic targets) — the
-  HDR images, so a synthetic run's targets can be refitted with ``--targets``.
+  HDR images, so a synthetic run's targets can be refitted with ``--targets``;
+- ``report.html`` — all of the above on one self-contained page
+  (:func:`fit.html_report.write_html`; ``dvr report RUN`` rebuilds it).
 """
 
 from __future__ import annotations
@@ -23,11 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from dvr.io import atomic_write_bytes, auto_exposure, save_transfer, tonemap, write_exr, write_png
+from dvr.errors import bad
+from dvr.io import atomic_write_bytes, auto_exposure, save_transfer, tonemap, write_exr
 
 from .metrics import psnr, ssim, tf_error
 
-__all__ = ["evaluate", "write_report", "plot_tf", "plot_loss", "view_strip"]
+__all__ = ["evaluate", "write_report", "plot_tf", "tf_figure", "plot_loss", "view_figure", "view_png",
+           "view_errors", "per_view_metrics"]
 
 TF_NOTE = ("relative L2 error of the fitted q (R, G, B together) and κ against the true TF, "
            "evaluated at the centres of 1024 bins over s and weighted by the number of "
@@ -53,6 +60,31 @@ def _image_metrics(img, target):
             "psnr_alpha": _finite(psnr(np.repeat(img[..., 3:4], 3, -1),
                                        np.repeat(target[..., 3:4], 3, -1), peak=1.0)),
             "views": int(len(img))}
+
+
+def per_view_metrics(images, targets) -> list:
+    """``[{"psnr", "ssim"}, ...]`` per view of a stack (V, H, W, 3|4), each with the peak
+    of the whole view set (so the numbers compare with the set's PSNR)."""
+    if images is None or targets is None or len(images) == 0:
+        return []
+    peak = float(np.asarray(targets, dtype=np.float64)[..., :3].max()) or 1.0
+    return [{"psnr": _finite(psnr(im, tg, peak=peak)), "ssim": _finite(ssim(im, tg, peak=peak))}
+            for im, tg in zip(images, targets)]
+
+
+def _jsonable_uncertainty(unc) -> dict:
+    """The ``uncertainty`` dict with lists for arrays and None for non-finite σ."""
+    def num(v):
+        v = float(v)
+        return v if math.isfinite(v) else None
+
+    out = {k: v for k, v in unc.items() if k not in ("absorption", "emission", "identifiable")}
+    out["absorption"] = [num(v) for v in np.ravel(np.asarray(unc["absorption"], dtype=np.float64))]
+    out["emission"] = [[num(v) for v in row]
+                       for row in np.asarray(unc["emission"], dtype=np.float64).reshape(-1, 3)]
+    if unc.get("identifiable") is not None:
+        out["identifiable"] = [bool(b) for b in np.ravel(unc["identifiable"])]
+    return json.loads(json.dumps(out, default=str))
 
 
 def evaluate(result) -> dict:
@@ -82,6 +114,10 @@ def evaluate(result) -> dict:
                             "+ smoothness prior"),
         "train": _image_metrics(train, p.targets),
         "heldout": _image_metrics(held, p.heldout_targets) if held is not None else None,
+        "per_view": {"train": per_view_metrics(train, p.targets),
+                     "heldout": per_view_metrics(held, p.heldout_targets)},
+        "per_view_note": ("PSNR and SSIM of each view, with the peak of its view set (the "
+                          "largest target RGB value over the set's views)"),
         "tf_error": None,
         "unobserved_knots": np.nonzero(~p.free)[0].tolist(),
         "seed": result.seed, "init": result.init, "resumed_from": result.resumed_from,
@@ -93,6 +129,10 @@ def evaluate(result) -> dict:
         e = tf_error(tf, p.true_tf, p.hist_counts, p.hist_edges)
         out["tf_error"] = {"kappa": _finite(e["kappa"]), "q": _finite(e["q"]), "note": TF_NOTE}
     out["trace"] = [[_finite(h["seconds"]), _finite(h.get("heldout_psnr"))] for h in result.history]
+    out["trace_loss"] = [_finite(h.get("loss")) for h in result.history]
+    unc = getattr(result, "uncertainty", None)
+    if unc is not None:
+        out["uncertainty"] = _jsonable_uncertainty(unc)
     return out
 
 
@@ -108,11 +148,49 @@ def _plt():
     return plt
 
 
-def plot_tf(path, problem, tf, true_tf=None, title: str = "") -> None:
+def _check_uncertainty(func: str, unc, R: int):
+    """``unc`` (the ``uncertainty`` dict or None) as NumPy arrays, shapes checked."""
+    if unc is None:
+        return None
+    if not isinstance(unc, dict) or "absorption" not in unc or "emission" not in unc:
+        raise bad(func, "uncertainty", unc, "None or a dict with 'absorption' (R,), 'emission' "
+                                            "(R, 3) and optionally 'identifiable' (R,), 'method'")
+    k = np.asarray([np.nan if v is None else v for v in np.ravel(unc["absorption"])], dtype=np.float64)
+    q = np.asarray(unc["emission"], dtype=object)
+    try:
+        q = np.array([[np.nan if v is None else v for v in row] for row in q], dtype=np.float64)
+    except TypeError:
+        raise bad(func, "uncertainty['emission']", unc["emission"], f"({R}, 3) numbers") from None
+    ident = unc.get("identifiable")
+    ident = np.ones(R, bool) if ident is None else np.asarray(ident, dtype=bool).ravel()
+    if k.shape != (R,) or q.shape != (R, 3) or ident.shape != (R,):
+        raise bad(func, "uncertainty", {"absorption": k.shape, "emission": q.shape,
+                                        "identifiable": ident.shape},
+                  f"absorption ({R},), emission ({R}, 3), identifiable ({R},) for R = {R} knots")
+    return {"absorption": k, "emission": q, "identifiable": ident, "method": unc.get("method")}
+
+
+def plot_tf(path, problem, tf, true_tf=None, title: str = "", uncertainty=None) -> None:
+    """Write :func:`tf_figure` as a PNG to ``path`` (atomically)."""
+    _save_fig(tf_figure(problem, tf, true_tf, title, uncertainty), path)
+
+
+def tf_figure(problem, tf, true_tf=None, title: str = "", uncertainty=None):
     """q per channel and κ over s, fitted (solid) and true (dashed), with the sampled-s
-    histogram (log scale, grey) behind them and unobserved knots' ranges shaded."""
+    histogram (log scale, grey) behind them and unobserved knots' ranges shaded.
+
+    ``uncertainty`` (the ``metrics.json`` / ``FitResult.uncertainty`` dict: one-sigma
+    values per knot, ``absorption`` (R,), ``emission`` (R, 3), ``identifiable`` (R,)
+    bools, ``method``): the fitted curves get ±1σ bands (σ interpolated linearly between
+    knots, like the TF; bands clipped at 0 and at the plot's range, so an unbounded σ
+    does not flatten the plot), knots flagged not identifiable are marked × on the
+    axis and listed in the panel's legend. None: no bands. Returns the matplotlib figure
+    (two panels: q, then κ; each with a twin axis for the histogram)."""
     plt = _plt()
+    R = problem.knots
+    unc = _check_uncertainty("plot_tf", uncertainty, R)
     s = np.linspace(0, 1, 1001)
+    sk = np.linspace(0, 1, R)
     c = 0.5 * (problem.hist_edges[:-1] + problem.hist_edges[1:])
     h = problem.hist_counts
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
@@ -124,88 +202,190 @@ def plot_tf(path, problem, tf, true_tf=None, title: str = "") -> None:
         hx.set_ylabel("samples per bin (training rays)", color="0.5")
         ax.set_zorder(hx.get_zorder() + 1)
         ax.patch.set_visible(False)
-        R = problem.knots
         for k in np.nonzero(~problem.free)[0]:
             ax.axvspan(max(0, (k - 1) / (R - 1)), min(1, (k + 1) / (R - 1)), color="orange",
                        alpha=0.08, lw=0)
         if which == "q":
-            for ch in range(3):
-                ax.plot(s, tf.emission_at(s)[:, ch], color=colours[ch], lw=1.6, label=f"fit q_{'RGB'[ch]}")
-                if true_tf is not None:
-                    ax.plot(s, true_tf.emission_at(s)[:, ch], color=colours[ch], lw=1, ls="--",
-                            label=f"true q_{'RGB'[ch]}")
+            fit_curves = [(tf.emission_at(s)[:, ch], colours[ch], f"q_{'RGB'[ch]}",
+                           None if unc is None else unc["emission"][:, ch]) for ch in range(3)]
+            true_curves = ([(true_tf.emission_at(s)[:, ch], colours[ch], f"q_{'RGB'[ch]}")
+                            for ch in range(3)] if true_tf is not None else [])
             ax.set_ylabel("emission q (radiance / world unit)")
         else:
-            ax.plot(s, tf.absorption_at(s), color="k", lw=1.6, label="fit κ")
-            if true_tf is not None:
-                ax.plot(s, true_tf.absorption_at(s), color="k", lw=1, ls="--", label="true κ")
+            fit_curves = [(tf.absorption_at(s), "k", "κ", None if unc is None else unc["absorption"])]
+            true_curves = [(true_tf.absorption_at(s), "k", "κ")] if true_tf is not None else []
             ax.set_ylabel("absorption κ (1 / world unit)")
+        for y, col, name, _ in fit_curves:
+            ax.plot(s, y, color=col, lw=1.6, label=f"fit {name}")
+        for y, col, name in true_curves:
+            ax.plot(s, y, color=col, lw=1, ls="--", label=f"true {name}")
+        if unc is not None:
+            lo, hi = ax.get_ylim()
+            for y, col, name, sig in fit_curves:
+                sg = np.interp(s, sk, np.where(np.isfinite(sig), sig, hi - lo))
+                ax.fill_between(s, np.clip(y - sg, 0, None), np.minimum(y + sg, hi), color=col,
+                                alpha=0.18, lw=0, label=f"±1σ {name}")
+            ax.set_ylim(lo, hi)
+            bad_k = np.nonzero(~unc["identifiable"])[0]
+            if bad_k.size:
+                ax.plot(sk[bad_k], np.full(bad_k.size, lo), "x", color="crimson", ms=7, mew=1.6,
+                        clip_on=False, label="not identifiable: knots " + _ranges(bad_k))
         ax.set_xlabel("s")
         ax.set_xlim(0, 1)
-        ax.legend(fontsize=7, loc="upper left")
+        ax.legend(fontsize=7, loc="upper left", ncol=2 if unc is not None else 1)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    _save_fig(fig, path)
+    return fig
+
+
+def _ranges(ks) -> str:
+    """``[1, 2, 3, 7]`` → ``"1–3, 7"``."""
+    ks = [int(k) for k in ks]
+    out, start = [], None
+    for i, k in enumerate(ks):
+        if start is None:
+            start = k
+        if i + 1 == len(ks) or ks[i + 1] != k + 1:
+            out.append(str(start) if start == k else f"{start}–{k}")
+            start = None
+    return ", ".join(out)
 
 
 def plot_loss(path, history, title: str = "") -> None:
+    """Loss (log scale, black) and held-out PSNR (dB, blue, right axis) against solver
+    time (``seconds`` of each history entry: cumulative solver seconds, compilation
+    excluded, see :mod:`fit.driver`), with the iteration count on the top axis."""
     plt = _plt()
-    it = [h["iteration"] for h in history]
-    loss = [h["loss"] for h in history]
+    t = np.asarray([h["seconds"] for h in history], dtype=float)
+    it = np.asarray([h["iteration"] for h in history], dtype=float)
+    loss = np.asarray([h["loss"] for h in history], dtype=float)
     hp = [h.get("heldout_psnr") for h in history]
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.semilogy(it, np.maximum(np.asarray(loss, dtype=float), 1e-300), "k-", lw=1.4, label="loss")
-    ax.set_xlabel("iteration")
+    ax.semilogy(t, np.maximum(loss, 1e-300), "k.-", lw=1.4, ms=3, label="loss")
+    ax.set_xlabel("solver time (s)")
     ax.set_ylabel("loss")
+    if t.size > 1 and np.all(np.diff(t) > 0):
+        top = ax.secondary_xaxis("top", functions=(lambda x: np.interp(x, t, it),
+                                                   lambda i: np.interp(i, it, t)))
+        from matplotlib.ticker import MaxNLocator
+
+        top.xaxis.set_major_locator(MaxNLocator(integer=True))
+        top.set_xlabel("iteration", fontsize=8)
+        top.tick_params(labelsize=8)
     if any(v is not None for v in hp):
         bx = ax.twinx()
-        bx.plot(it, [np.nan if v is None else v for v in hp], "-", color="tab:blue", lw=1.2)
+        bx.plot(t, [np.nan if v is None else v for v in hp], ".-", color="tab:blue", lw=1.2, ms=3)
         bx.set_ylabel("held-out PSNR (dB)", color="tab:blue")
     if title:
-        ax.set_title(title, fontsize=10)
+        ax.set_title(title, fontsize=10, pad=22)
     fig.tight_layout()
     _save_fig(fig, path)
 
 
-def _save_fig(fig, path):
+def _save_fig(fig, path=None, dpi: int = 110) -> bytes:
+    """PNG bytes of ``fig`` (closed afterwards), also written atomically to ``path``."""
     import io
 
     plt = _plt()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    data = buf.getvalue()
+    if path is not None:
+        atomic_write_bytes(path, data)
+    return data
 
 
-def view_strip(target, fitted, diff_gain: float = 10.0) -> np.ndarray:
-    """uint8 (H, 3W + 2·gap, 3): target | fitted | diff_gain·|fitted − target| (RGB), all
-    tone-mapped with the target's auto exposure."""
+def view_errors(target, fitted):
+    """``(signed, magnitude, peak)`` for one view: ``signed`` (H, W) = channel mean of
+    (fitted − target) RGB over ``peak``, ``magnitude`` (H, W) = channel mean of
+    |fitted − target| over ``peak``, ``peak`` the largest target RGB value (1 when the
+    target is black) — errors relative to the brightest pixel, as PSNR measures them."""
     t = np.asarray(target, dtype=np.float64)[..., :3]
     f = np.asarray(fitted, dtype=np.float64)[..., :3]
-    e = auto_exposure(t)
-    parts = [tonemap(t, e), tonemap(f, e), tonemap(np.abs(f - t) * diff_gain, e)]
-    gap = np.full((t.shape[0], 2, 3), 255, np.uint8)
-    return np.concatenate([parts[0], gap, parts[1], gap, parts[2]], axis=1)
+    if t.shape != f.shape or t.ndim != 3:
+        raise bad("view_errors", "fitted", f, f"an image of the target's shape {t.shape[:2]} (H, W, 3|4)")
+    peak = float(t.max())
+    peak = peak if peak > 0 else 1.0
+    d = (f - t) / peak
+    return d.mean(axis=2), np.abs(d).mean(axis=2), peak
+
+
+def view_figure(target, fitted, title: str = ""):
+    """A matplotlib figure of one view: four titled panels — target, fit (both tone-mapped
+    with the target's auto exposure), signed error (fit − target)/peak (diverging
+    colour map, symmetric about 0, colour bar) and log₁₀ |fit − target|/peak (colour bar
+    over six decades below the largest error; exact pixels show at the bottom of the
+    scale). ``title``: the figure's title (e.g. the view and its PSNR)."""
+    plt = _plt()
+    from matplotlib.colors import TwoSlopeNorm
+
+    t = np.asarray(target, dtype=np.float64)
+    f = np.asarray(fitted, dtype=np.float64)
+    signed, mag, peak = view_errors(t, f)
+    e = auto_exposure(t[..., :3])
+    fig, axes = plt.subplots(1, 4, figsize=(12.4, 3.35),
+                             gridspec_kw={"width_ratios": [1, 1, 1.22, 1.22]})
+    axes[0].imshow(tonemap(t[..., :3], e))
+    axes[0].set_title("target", fontsize=10)
+    axes[1].imshow(tonemap(f[..., :3], e))
+    axes[1].set_title("fit", fontsize=10)
+    vmax = float(np.abs(signed).max())
+    vmax = vmax if vmax > 0 else 1e-12
+    im2 = axes[2].imshow(signed, cmap="RdBu_r", norm=TwoSlopeNorm(0.0, -vmax, vmax))
+    axes[2].set_title("error: (fit − target) / peak", fontsize=10)
+    cb = fig.colorbar(im2, ax=axes[2], fraction=0.046, pad=0.03, format="%.1e")
+    cb.set_label("signed error (channel mean)", fontsize=8)
+    cb.ax.tick_params(labelsize=7)
+    top = float(np.log10(mag.max())) if mag.max() > 0 else -8.0
+    hi = math.ceil(top)
+    lo = hi - 6
+    logm = np.log10(np.maximum(mag, 10.0 ** lo))
+    im3 = axes[3].imshow(logm, cmap="magma", vmin=lo, vmax=hi)
+    axes[3].set_title("log₁₀ |fit − target| / peak", fontsize=10)
+    cb = fig.colorbar(im3, ax=axes[3], fraction=0.046, pad=0.03)
+    cb.set_label("log₁₀ error (channel mean)", fontsize=8)
+    cb.ax.tick_params(labelsize=7)
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle((title + "   " if title else "") + f"peak {peak:.3g}", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def view_png(target, fitted, title: str = "", path=None, dpi: int = 80) -> bytes:
+    """PNG bytes of :func:`view_figure` (about 990 × 270 pixels at the default 80 dpi,
+    whatever the view's resolution: matplotlib resamples it), also written to ``path``."""
+    return _save_fig(view_figure(target, fitted, title), path, dpi=dpi)
 
 
 # ---------------------------------------------------------------------------------------
 # the run folder
 # ---------------------------------------------------------------------------------------
 def write_report(run_dir, result, *, images: bool = True, extra: dict | None = None) -> dict:
-    """Write the run folder (module docstring); returns the metrics dict."""
+    """Write the run folder (module docstring), ``report.html`` last; returns the metrics
+    dict (``metrics["report"]`` is the page's file name). ``extra``: more keys for
+    ``metrics.json`` (``dvr fit`` adds ``scene``, ``targets``, ``argv`` — ``sys.argv`` —
+    and ``cli_options`` — its parsed options —, which the report shows so that the run
+    can be repeated)."""
+    from .html_report import write_html
+
     d = Path(run_dir)
     d.mkdir(parents=True, exist_ok=True)
     m = evaluate(result)
-    if extra:
-        m.update(extra)
+    if extra:  # e.g. the parsed command-line options: anything JSON cannot hold as its text
+        m.update(json.loads(json.dumps(extra, default=str)))
+    m["report"] = "report.html"
     p = result.problem
     save_transfer(d / "transfer.toml", result.tf)
     atomic_write_bytes(d / "metrics.json", (json.dumps(m, indent=1) + "\n").encode())
     title = f"{result.solver}: {result.iterations} iterations, status {result.status}"
     if m.get("tf_error"):
         title += f", TF error κ {m['tf_error']['kappa']:.2e}, q {m['tf_error']['q']:.2e}"
-    plot_tf(d / "fit_tf.png", p, result.tf, p.true_tf, title)
+    plot_tf(d / "fit_tf.png", p, result.tf, p.true_tf, title,
+            uncertainty=getattr(result, "uncertainty", None))
     if result.history:
         plot_loss(d / "fit_loss.png", result.history, title)
     if images:
@@ -213,11 +393,23 @@ def write_report(run_dir, result, *, images: bool = True, extra: dict | None = N
                              ("heldout", p.heldout_targets, result.images["heldout"])):
             if im is None or tg is None:
                 continue
+            pv = m["per_view"][kind]
             for i in range(len(im)):
-                write_png(d / "views" / f"{kind}_{i:03d}.png", view_strip(tg[i], im[i]))
+                label = "training" if kind == "train" else "held-out"
+                view_png(tg[i], im[i], f"{label} view {i}: PSNR {_fmt_db(pv[i]['psnr'])}",
+                         d / "views" / f"{kind}_{i:03d}.png")
         for i, im in enumerate(result.images["train"]):
             write_exr(d / "fitted" / f"view_{i:03d}.exr", im)
         if p.true_tf is not None:
             for i, tg in enumerate(p.targets):
                 write_exr(d / "targets" / f"view_{i:03d}.exr", tg)
+    write_html(d)
     return m
+
+
+def _fmt_db(x) -> str:
+    if x is None:
+        return "—"
+    if x == "inf":
+        return "∞ dB"
+    return f"{x:.2f} dB"

@@ -19,6 +19,7 @@ COMMANDS = {
     "gradcheck": ("dvr.cli.gradcheck", "check Dr.Jit images and gradients against the JAX reference"),
     "crosscheck": ("dvr.cli.crosscheck", "compare with Mitsuba 3 (Monte Carlo) on a scene"),
     "mitsuba-scene": ("dvr.cli.mitsuba_scene", "export a scene as a Mitsuba 3 scene (XML + .vol grids)"),
+    "report": ("dvr.cli.report", "rebuild a fit's report.html from its run folder"),
 }
 
 

@@ -1,0 +1,24 @@
+"""``dvr report RUN_DIR``: rebuild a fit's ``report.html`` from its run folder
+(:func:`fit.html_report.write_html`); prints the page's path. Works on run folders of
+older versions (what ``metrics.json`` lacks is left out of the page)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("run", metavar="RUN_DIR", help="run folder of dvr fit (with metrics.json)")
+    parser.add_argument("--out", metavar="FILE", default=None,
+                        help="page to write (default: RUN_DIR/report.html)")
+
+
+def run(args) -> int:
+    from fit.html_report import write_html
+
+    from ..errors import bad
+
+    if args.out is not None and not str(args.out).endswith((".html", ".htm")):
+        raise bad("dvr report", "--out", args.out, "a file name ending in .html")
+    print(write_html(args.run, args.out))
+    return 0
