@@ -514,29 +514,23 @@ def part_mitsuba(ctx: Context) -> None:
             z_png = np.asarray(Image.open(out / "zscore.png").convert("RGB"))
             images.append((mode, d, mi, se, m, err_png, z_png))
             rows.append(m)
-    import matplotlib
-
     fig, axes = plt.subplots(2, 4, figsize=(11, 5.8))
     for r, (mode, d, mi, se, m, err_png, z_png) in enumerate(images):
         e = 1.0 if mode == "transmittance" else 1.0 / max(np.percentile(d.max(-1), 99.5), 1e-12)
-        vm = float(np.abs((mi - d).mean(-1)).max()) or 1.0
         axes[r, 0].imshow(_display(d, e))
         axes[r, 0].set_title(f"dvr ({mode})\nstep 0.1, 16² sub-pixels", fontsize=8)
         axes[r, 1].imshow(_display(mi, e))
         axes[r, 1].set_title(f"Mitsuba 3, {m['spp']} spp\n{m['integrator']}", fontsize=8)
-        # the crosscheck's own maps: error.png (±max|Δ|) and zscore.png (±4, grey: left out)
+        # the crosscheck's own maps, each with its colour bar: error.png (±max|Δ|) and
+        # zscore.png (±4, grey: left out)
         axes[r, 2].imshow(err_png, interpolation="nearest")
         axes[r, 2].set_title(f"Mitsuba − dvr (mean of RGB)\nRMSE {m['rmse']:.2e}, "
                              f"bias {m['mean_bias']:+.1e}", fontsize=8)
-        sm = matplotlib.cm.ScalarMappable(matplotlib.colors.Normalize(-vm, vm), "RdBu_r")
-        fig.colorbar(sm, ax=axes[r, 2], fraction=0.046, pad=0.02).ax.tick_params(labelsize=6)
         axes[r, 3].imshow(z_png, interpolation="nearest")
         axes[r, 3].set_title(f"z-scores of {m['z_pixels']} tested pixels\nmean "
                              f"{m['z_mean']:+.2f}, std {m['z_std']:.2f}, max |z| "
                              f"{m['z_max_abs']:.1f} ({'pass' if m['passed'] else 'FAIL'})",
                              fontsize=8)
-        sm = matplotlib.cm.ScalarMappable(matplotlib.colors.Normalize(-4, 4), "RdBu_r")
-        fig.colorbar(sm, ax=axes[r, 3], fraction=0.046, pad=0.02).ax.tick_params(labelsize=6)
     for a in axes.ravel():
         a.axis("off")
     fig.suptitle("dvr crosscheck scenes/ct_head.toml: the same field rendered by dvr "

@@ -1,5 +1,6 @@
 """``dvr crosscheck SCENE --out DIR``: a scene rendered by dvr and by Mitsuba 3, compared
-statistically (:func:`dvr.verify.crosscheck.crosscheck`); exit status 0 when the check
+statistically (:func:`dvr.verify.crosscheck.crosscheck`); writes ``DIR/report.html`` (the
+comparison on one page) among its files and prints its path; exit status 0 when the check
 passes, 1 when it fails."""
 
 from __future__ import annotations
@@ -47,4 +48,7 @@ def run(args) -> int:
                    camera=args.camera, width=args.width, batches=args.batches, step=args.step,
                    supersample=args.supersample, upsample=args.upsample, tf=args.tf,
                    seed=args.seed, progress=not args.quiet)
+    from pathlib import Path
+
+    print(Path(args.out) / "report.html")
     return 0 if m["passed"] else 1

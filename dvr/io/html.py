@@ -65,7 +65,9 @@ def fmt(x, digits: int = 4) -> str:
         if math.isinf(x):
             return "∞" if x > 0 else "−∞"
         return f"{x:.{digits}g}"
-    if isinstance(x, (list, tuple, dict)):
+    if isinstance(x, (list, tuple)):
+        return "[" + ", ".join(fmt(v, digits) for v in x) + "]"
+    if isinstance(x, dict):
         return json.dumps(x)
     return str(x)
 

@@ -28,9 +28,13 @@ mean bias (within 3 standard errors) and the per-pixel z-scores (mean ≈ 0, std
 |z| below the Bonferroni bound).
 
 Outputs in ``--out`` (each written atomically): ``dvr.exr`` (RGBA), ``mitsuba.exr`` (RGB
-mean), ``mitsuba_se.exr`` (per-channel standard error), ``error.png`` (signed difference,
-channel mean; blue < 0 < red, scaled to ±max|Δ|), ``zscore.png`` (per-pixel z, ±4, grey
-where left out), ``metrics.json``. Exit status 0 when the check passes, 1 when it fails.
+mean), ``mitsuba_se.exr`` (per-channel standard error), ``error.png`` (signed difference
+Mitsuba − dvr, channel mean; blue < 0 < red, scaled to ±max|Δ|, with its colour bar),
+``zscore.png`` (per-pixel z, ±4, grey where left out, with its colour bar),
+``metrics.json`` and ``report.html`` — one self-contained page (images embedded) with the
+two renderings, the standard-error, error and z-score maps with their colour scales and
+the statistics and checks of ``metrics.json``. Exit status 0 when the check passes, 1
+when it fails.
 """
 
 from __future__ import annotations
@@ -43,7 +47,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import bad
-from ..io import atomic_write_bytes, write_exr, write_png
+from ..io import atomic_write_bytes, auto_exposure, tonemap, write_exr
+from ..io import html as H
 from ..model import TransferFunction, Volume
 from . import mitsuba as dm
 
@@ -95,16 +100,95 @@ def baked_kappa_model(volume: Volume, tf: TransferFunction, upsample: int = 1):
 # ---------------------------------------------------------------------------------------
 # images
 # ---------------------------------------------------------------------------------------
-def _colormap(values, vmax, cmap="RdBu_r", nan_grey=0.5) -> np.ndarray:
+def _plt():
     import matplotlib
 
-    cm = matplotlib.colormaps[cmap]
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _png(fig, dpi: int = 100) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    _plt().close(fig)
+    return buf.getvalue()
+
+
+def map_figure(values, title: str, label: str, *, vmax=None, cmap: str = "RdBu_r",
+               symmetric: bool = True):
+    """A matplotlib figure of one (H, W) map with its title and a labelled colour bar.
+
+    ``symmetric``: the scale is ±``vmax`` (default max |value|), a diverging colour map
+    centred on 0; otherwise 0..``vmax``. NaN pixels (left out of a statistic) are grey."""
+    plt = _plt()
     v = np.asarray(values, dtype=np.float64)
-    vm = float(vmax) if vmax and np.isfinite(vmax) and vmax > 0 else 1.0
-    x = np.clip(0.5 + 0.5 * np.nan_to_num(v) / vm, 0.0, 1.0)
-    rgb = cm(x)[..., :3]
-    rgb[~np.isfinite(v)] = nan_grey
-    return np.rint(rgb * 255).astype(np.uint8)
+    finite = v[np.isfinite(v)]
+    top = float(vmax) if vmax is not None else (float(np.abs(finite).max()) if finite.size else 1.0)
+    top = top if np.isfinite(top) and top > 0 else 1.0
+    cm = plt.get_cmap(cmap).with_extremes(bad="0.6")
+    h, w = v.shape
+    fig, ax = plt.subplots(figsize=(3.6 * max(w / h, 0.6) + 1.1, 3.6))
+    im = ax.imshow(np.ma.masked_invalid(v), cmap=cm, vmin=-top if symmetric else 0.0, vmax=top,
+                   interpolation="nearest")
+    ax.set_title(title, fontsize=10)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    cb = fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03, format="%.2g")
+    cb.set_label(label, fontsize=9)
+    cb.ax.tick_params(labelsize=8)
+    return fig
+
+
+def image_figure(rgb, title: str, exposure: float):
+    """A matplotlib figure of one RGB image (tone-mapped at ``exposure``) with its title."""
+    plt = _plt()
+    t = tonemap(np.asarray(rgb, dtype=np.float64)[..., :3], exposure)
+    h, w = t.shape[:2]
+    fig, ax = plt.subplots(figsize=(3.6 * max(w / h, 0.6), 3.6))
+    ax.imshow(t, interpolation="nearest")
+    ax.set_title(title, fontsize=10)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    return fig
+
+
+def _report_html(metrics: dict, pictures: dict) -> str:
+    """The crosscheck page: ``pictures`` maps a caption to PNG bytes."""
+    m = metrics
+    verdict = ('<p class="pass">PASSED</p>' if m.get("passed") else '<p class="fail">FAILED</p>')
+    checks = m.get("checks") or {}
+    what = {"bias": "mean bias within 3 standard errors (or below the relative floor)",
+            "z_mean": "mean per-pixel z ≈ 0 (within 4/√N)",
+            "z_std": "std of per-pixel z ≈ 1 (within 0.1 + 4/√(2N))",
+            "z_max": "max |z| below the Bonferroni bound"}
+    ck = H.table([(k, "pass" if v else "FAIL", what.get(k, "")) for k, v in checks.items()],
+                 ("check", "result", "meaning"))
+    stats = [(k, H.fmt(m[k])) for k in (
+        "mean_bias", "bias_se", "bias_in_se", "bias_z", "mean_bias_rgb", "mean_reference", "rmse",
+        "median_se", "z_mean", "z_std", "z_max_abs", "z_max_allowed", "z_pixels", "pixels",
+        "excluded_max_abs_diff", "interpolation_effect", "kappa_max") if k in m]
+    setup = [(k, H.fmt(m[k])) for k in (
+        "mode", "integrator", "tf", "spp", "batches", "width", "height", "camera", "dvr_step",
+        "supersample", "upsample", "background", "seed", "time_dvr_s", "time_mitsuba_s",
+        "time_mitsuba_load_s") if k in m]
+    figs = "".join(H.figure(png, cap) for cap, png in pictures.items())
+    body = (H.section("Verdict", verdict + ck)
+            + H.section("Images and maps", figs)
+            + H.section("Statistics", H.table(stats, ("statistic", "value"))
+                        + '<p class="note">Differences are Mitsuba mean − dvr (channel mean); z = '
+                          'difference / standard error of the Mitsuba mean over the batches, grey '
+                          'where a pixel is left out (no spread, or too few distinct batches).</p>')
+            + H.section("Set-up", H.table(setup, ("setting", "value")))
+            + H.section("metrics.json", "<details><summary>all of it</summary><pre>"
+                        + H.esc(json.dumps(m, indent=1)) + "</pre></details>"))
+    title = f"dvr crosscheck — {m.get('mode', '')}"
+    sub = (f"{m.get('integrator', '')}, {m.get('spp', '?')} spp in {m.get('batches', '?')} batches, "
+           f"{m.get('width', '?')}×{m.get('height', '?')} px")
+    return H.page(title, body, subtitle=sub)
 
 
 def _render_dvr(volume, tf, camera, *, step, background, supersample):
@@ -224,9 +308,22 @@ def crosscheck(scene, spp: int, out_dir, *, mode: str = "transmittance",
     write_exr(out / "mitsuba.exr", mean.astype(np.float32))
     write_exr(out / "mitsuba_se.exr", se.astype(np.float32))
     dm_ = dmap.mean(axis=2)
-    write_png(out / "error.png", _colormap(dm_, np.abs(dm_).max()))
-    write_png(out / "zscore.png", _colormap(zmap, 4.0))
+    err_png = _png(map_figure(dm_, "error: Mitsuba mean − dvr", "signed difference (channel mean)"))
+    z_png = _png(map_figure(zmap, "z-score per pixel", "z = difference / standard error", vmax=4.0))
+    atomic_write_bytes(out / "error.png", err_png)
+    atomic_write_bytes(out / "zscore.png", z_png)
     atomic_write_bytes(out / "metrics.json", (json.dumps(metrics, indent=2) + "\n").encode())
+    e = auto_exposure(ref[..., :3])
+    pictures = {
+        "dvr (pixel average of the sub-pixel renders)": _png(image_figure(ref, "dvr", e)),
+        f"Mitsuba 3 mean of {batches} batches (dvr's exposure)": _png(image_figure(mean, "Mitsuba mean", e)),
+        "standard error of the Mitsuba mean (channel mean)":
+            _png(map_figure(se.mean(axis=2), "standard error", "standard error (channel mean)",
+                            cmap="viridis", symmetric=False)),
+        "signed error, Mitsuba − dvr, scaled to ±max|Δ|": err_png,
+        "z-score map, ±4 (grey: left out)": z_png,
+    }
+    H.write_page(out / "report.html", _report_html(metrics, pictures))
     _log(progress, dm.format_stats(mode, st))
     _log(progress, f"{'PASSED' if metrics['passed'] else 'FAILED'}; wrote {out}")
     return metrics
