@@ -672,11 +672,16 @@ def dict_to_xml(scene: dict) -> str:
 
 
 def write_mitsuba_scene(scene, out_dir, *, spp: int = 256, albedo: float = 0.0,
-                        upsample: int = 1, max_depth: int | None = None) -> list[Path]:
+                        upsample: int = 1, max_depth: int | None = None,
+                        background=None) -> list[Path]:
     """Write Mitsuba 3 XML scenes and ``.vol`` grids for a dvr scene, atomically.
 
     ``scene`` is a :class:`dvr.io.Scene` (volume, transfer, cameras and its settings'
-    background). Files in ``out_dir``:
+    background). ``background``: RGB radiance of the constant environment emitter (three
+    numbers >= 0) in both XML files; None (default): white ``(1, 1, 1)`` in
+    ``transmittance.xml`` — the medium emits nothing there, so it shows only as the
+    shadow T·background it casts, which a black background would hide — and the scene's
+    background in ``emission.xml``. Files in ``out_dir``:
 
     - ``sigma_t.vol``: κ(s) per voxel (``(nz, ny, nx)``, x fastest, the scene's box);
     - ``emission.vol``: q(s) RGB per voxel (3 channels);
@@ -693,14 +698,20 @@ def write_mitsuba_scene(scene, out_dir, *, spp: int = 256, albedo: float = 0.0,
         raise bad("write_mitsuba_scene", "scene.cameras", cams, "at least one camera")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    bg = scene.settings.background
+    if background is not None:
+        b = np.asarray(background, dtype=np.float64).ravel()
+        if b.shape != (3,) or not np.all(np.isfinite(b)) or np.any(b < 0):
+            raise bad("write_mitsuba_scene", "background", background, "three finite RGB values >= 0")
+        bgs = {"volpath": tuple(b.tolist()), "dvr_emission": tuple(b.tolist())}
+    else:
+        bgs = {"volpath": (1.0, 1.0, 1.0), "dvr_emission": tuple(scene.settings.background)}
     paths = []
     kappa = kappa_grid(vol, tf, upsample)
     write_vol(out / "sigma_t.vol", kappa, vol.box_min, vol.box_max)
     write_vol(out / "emission.vol", emission_grid(vol, tf, upsample), vol.box_min, vol.box_max)
     paths += [out / "sigma_t.vol", out / "emission.vol"]
     for name, integ in (("transmittance.xml", "volpath"), ("emission.xml", "dvr_emission")):
-        d = mitsuba_scene_dict(vol, tf, cams[0], spp=spp, background=bg, upsample=upsample,
+        d = mitsuba_scene_dict(vol, tf, cams[0], spp=spp, background=bgs[integ], upsample=upsample,
                                albedo=albedo, integrator=integ, max_depth=max_depth)
         d.pop("sensor")
         for i, cam in enumerate(cams):

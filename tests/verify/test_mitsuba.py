@@ -363,7 +363,8 @@ def _small_scene(width=24):
 
 def test_write_mitsuba_scene_xml_matches_dict(tmp_path):
     """The XML + .vol export renders the same image as the in-memory dict scene (same seed;
-    up to float32 rounding of the text form)."""
+    up to float32 rounding of the text form); transmittance.xml is backlit in white by
+    default, emission.xml has the scene's background."""
     s = _small_scene()
     paths = dm.write_mitsuba_scene(s, tmp_path, spp=16)
     assert {p.name for p in paths} == {"sigma_t.vol", "emission.vol", "transmittance.xml",
@@ -373,7 +374,8 @@ def test_write_mitsuba_scene_xml_matches_dict(tmp_path):
         for i, cam in enumerate(s.cameras):
             a = np.array(mi.render(scx, sensor=i, spp=16, seed=4))
             b = np.array(mi.render(dm.mitsuba_scene(s.volume, s.transfer, cam, spp=16,
-                                                    background=s.settings.background, integrator=integ),
+                                                    background=(1.0, 1.0, 1.0) if integ == "volpath"
+                                                    else s.settings.background, integrator=integ),
                                    spp=16, seed=4))
             np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     from dvr.io import read_vol
