@@ -639,8 +639,50 @@ def _plot_fit_traces(ctx: Context, f: dict) -> None:
     _save(ctx, fig, "bench_fit.png", dpi=85)
 
 
-def part_bench(ctx: Context) -> None:
+def bench_speed_figure(r: dict):
+    """``bench_speed.png`` from ``bench/render.py``'s JSON ``r``: primal samples per second
+    (left) and seconds per forward and per backward pass (right), Dr.Jit against the JAX
+    reference where it was measured. Both axes are logarithmic, so every bar starts at the
+    axis and stands on its own (grouped, never stacked: a stacked bar on a log axis shows
+    its top part shrunk by the log of the bottom one); each bar is labelled with its value."""
     plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    ax = axes[0]
+    names, vals = ["Dr.Jit"], [r["samples_per_s"]]
+    if r.get("jax_samples_per_s"):
+        names.append("JAX reference")
+        vals.append(r["jax_samples_per_s"])
+    ax.barh(names, vals, color=["tab:blue", "tab:orange"][:len(vals)])
+    ax.set_xscale("log")
+    ax.set_xlabel("primal samples per second (log)")
+    for i, v in enumerate(vals):
+        ax.text(v, i, f" {v:.2g}", va="center", fontsize=8)
+    ax.set_xlim(min(vals) / 3, max(vals) * 8)
+    ax = axes[1]
+    labels = ["Dr.Jit"] + (["JAX"] if r.get("jax_forward_s") else [])
+    fw = [r["forward_s"]] + ([r["jax_forward_s"]] if r.get("jax_forward_s") else [])
+    bw = [r["backward_s"]] + ([r["jax_backward_s"]] if r.get("jax_backward_s") else [])
+    y = np.arange(len(labels))
+    h = 0.38
+    for off, vals_, colour, name in ((-h / 2, fw, "0.6", "forward (primal + loss, gradients on)"),
+                                     (h / 2, bw, "tab:red", "backward (replayed adjoint)")):
+        ax.barh(y + off, vals_, height=h, color=colour, label=name)
+        for yi, v in zip(y + off, vals_):
+            ax.text(v, yi, f" {v:.2g} s", va="center", fontsize=7)
+    ax.set_yticks(y, labels)
+    ax.invert_yaxis()
+    ax.set_xscale("log")
+    allv = fw + bw
+    ax.set_xlim(min(allv) / 3, max(allv) * 10)
+    ax.set_xlabel("seconds per pass (log)")
+    ax.legend(fontsize=7, loc="upper right")
+    fig.suptitle(f"CT head, {r['image'][0]}², {r['samples']:,} samples, {r['threads']} "
+                 "CPU threads (bench/render.py --quick)", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def part_bench(ctx: Context) -> None:
     data = _bench_json(ctx)
     for name, d in data.items():
         (ctx.gen / f"bench_{name}.json").write_text(json.dumps(d, indent=1) + "\n")
@@ -697,30 +739,7 @@ def part_bench(ctx: Context) -> None:
     _write_text(ctx, "bench_tables.md", text)
 
     if r:
-        fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
-        ax = axes[0]
-        names, vals = ["Dr.Jit"], [r["samples_per_s"]]
-        if r.get("jax_samples_per_s"):
-            names.append("JAX reference")
-            vals.append(r["jax_samples_per_s"])
-        ax.barh(names, vals, color=["tab:blue", "tab:orange"][:len(vals)])
-        ax.set_xscale("log")
-        ax.set_xlabel("primal samples per second (log)")
-        for i, v in enumerate(vals):
-            ax.text(v, i, f" {v:.2g}", va="center", fontsize=8)
-        ax.set_xlim(min(vals) / 3, max(vals) * 8)
-        ax = axes[1]
-        labels = ["Dr.Jit"] + (["JAX"] if r.get("jax_forward_s") else [])
-        fw = [r["forward_s"]] + ([r["jax_forward_s"]] if r.get("jax_forward_s") else [])
-        bw = [r["backward_s"]] + ([r["jax_backward_s"]] if r.get("jax_backward_s") else [])
-        ax.barh(labels, fw, color="0.6", label="forward")
-        ax.barh(labels, bw, left=fw, color="tab:red", label="backward")
-        ax.set_xscale("log")
-        ax.set_xlabel("seconds per gradient pass (log)")
-        ax.legend(fontsize=8)
-        fig.suptitle(f"CT head, {r['image'][0]}², {r['samples']:,} samples, {r['threads']} "
-                     "CPU threads (bench/render.py --quick)", fontsize=9)
-        fig.tight_layout()
+        fig = bench_speed_figure(r)
         _save(ctx, fig, "bench_speed.png", dpi=85)
     if f:
         _plot_fit_traces(ctx, f)
