@@ -13,10 +13,11 @@ bottom the command line and options that made the run, to repeat it, and the who
 
 Images are embedded as base64 ``data:`` URIs and the only script is the small inline
 table sorter (``dvr.io.html.SORT_JS``): the file opens offline, anywhere, on its own.
-Size: about 60–90 KB per view figure (990 × 270 px PNG, +33 % for base64) plus ~150 KB
-for the two plots and the metrics, so a run of 8 training + 4 held-out views at 128²
-makes a page of roughly 1–1.5 MB; the view figures have a fixed size, so larger images
-do not make it larger.
+Size: each view figure is a lossless 990 × 270 px PNG of about 80–130 KB (+33 % as
+base64), the two plots and the metrics another ~200 KB, so a run of 8 training + 4
+held-out views at 128² makes a page of about 2 MB (the main job, ``scripts/main.sh``:
+2.1 MB); the view figures have a fixed size, so larger images do not make the page
+larger, and a run with ``--no-images`` has a page of ~200 KB.
 
 Run folders of older versions work: every key of ``metrics.json`` is optional (a missing
 one shows as "—" or leaves its section out) and missing pictures are reported as such;
