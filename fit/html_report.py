@@ -123,7 +123,9 @@ def _headline(m: dict) -> str:
                 f"{fmt(v.get('views'))} views; alpha PSNR {_db(v.get('psnr_alpha'))} dB")
     te = m.get("tf_error")
     if isinstance(te, dict):
-        add("TF error κ / q", f"{fmt(te.get('kappa'), 3)} / {fmt(te.get('q'), 3)}", te.get("note") or "")
+        worst = te.get("worst_knot")
+        add("TF error κ / q", f"{fmt(te.get('kappa'), 3)} / {fmt(te.get('q'), 3)}",
+            (te.get("note") or "") + (f" (worst knot: {fmt(worst, 3)})" if worst is not None else ""))
     elif "tf_error" in m:
         add("TF error", "unknown", "the true transfer function is not known (targets given as images)")
     prob = m.get("problem")
@@ -147,6 +149,9 @@ def _headline(m: dict) -> str:
             add("not identifiable", ", ".join(str(k) for k in bad_k) or "none",
                 f"knots whose one-sigma is unbounded or too large to tell (method: "
                 f"{unc.get('method') or '—'}); marked × in the TF plot")
+        if unc.get("sigma") is not None or unc.get("lam") is not None:
+            add("noise σ / prior λ", f"{fmt(unc.get('sigma'), 3)} / {fmt(unc.get('lam'), 3)}",
+                "the noise (relative to the peak) and the prior weight the one-sigma bands assume")
     add("seed / start", f"{fmt(m.get('seed'))} / {fmt(m.get('init'))}" if "seed" in m or "init" in m else None,
         f"resumed from iteration {m['resumed_from']}" if m.get("resumed_from") else "")
     return table([(a, b, c) for a, b, c in rows], ("", "value", "note"), cls="headline")

@@ -109,21 +109,6 @@ def per_view_metrics(images, targets) -> list:
             for im, tg in zip(images, targets)]
 
 
-def _jsonable_uncertainty(unc) -> dict:
-    """The ``uncertainty`` dict with lists for arrays and None for non-finite σ."""
-    def num(v):
-        v = float(v)
-        return v if math.isfinite(v) else None
-
-    out = {k: v for k, v in unc.items() if k not in ("absorption", "emission", "identifiable")}
-    out["absorption"] = [num(v) for v in np.ravel(np.asarray(unc["absorption"], dtype=np.float64))]
-    out["emission"] = [[num(v) for v in row]
-                       for row in np.asarray(unc["emission"], dtype=np.float64).reshape(-1, 3)]
-    if unc.get("identifiable") is not None:
-        out["identifiable"] = [bool(b) for b in np.ravel(unc["identifiable"])]
-    return json.loads(json.dumps(out, default=str))
-
-
 def evaluate(result) -> dict:
     """Metrics of a :class:`fit.driver.FitResult` (renders the best TF once per view set).
 
@@ -175,9 +160,6 @@ def evaluate(result) -> dict:
                            "worst_knot": json_safe(e["worst_knot"]), "note": TF_NOTE}
     out["trace"] = [[_finite(h["seconds"]), _finite(h.get("heldout_psnr"))] for h in result.history]
     out["trace_loss"] = [_finite(h.get("loss")) for h in result.history]
-    unc = getattr(result, "uncertainty", None)
-    if unc is not None:
-        out["uncertainty"] = _jsonable_uncertainty(unc)
     return out
 
 
@@ -247,7 +229,7 @@ def tf_figure(problem, tf, true_tf=None, title: str = "", uncertainty=None):
         hx.set_ylabel("samples per bin (training rays)", color="0.5")
         ax.set_zorder(hx.get_zorder() + 1)
         ax.patch.set_visible(False)
-        for k in np.nonzero(~problem.free)[0]:
+        for k in np.nonzero(~getattr(problem, "observed", problem.free))[0]:
             ax.axvspan(max(0, (k - 1) / (R - 1)), min(1, (k + 1) / (R - 1)), color="orange",
                        alpha=0.08, lw=0)
         if which == "q":
