@@ -94,6 +94,17 @@ def repeat_command(cli_options: dict, prog: str = "dvr fit", positional=("scene"
     return shlex.join(words)
 
 
+def _ranges(ks) -> str:
+    """``[0, 1, 2, 5]`` → ``"0–2, 5"`` (knot lists)."""
+    out, ks = [], sorted(int(k) for k in ks)
+    for k in ks:
+        if out and out[-1][1] == k - 1:
+            out[-1][1] = k
+        else:
+            out.append([k, k])
+    return ", ".join(str(a) if a == b else f"{a}–{b}" for a, b in out)
+
+
 def _db(x) -> str:
     return "—" if x is None else ("∞" if x == "inf" else f"{float(x):.2f}")
 
@@ -139,14 +150,14 @@ def _headline(m: dict) -> str:
         add("renderer passes", ", ".join(f"{k} {v}" for k, v in rc.items()), m.get("renderer_calls_note") or "")
     un = m.get("unobserved_knots")
     if un is not None:
-        add("unobserved knots", ", ".join(str(k) for k in un) or "none",
+        add("unobserved knots", _ranges(un) or "none",
             "no training ray samples their s range: kept at the start value, shaded in the TF plot")
     unc = m.get("uncertainty")
     if isinstance(unc, dict):
         ident = unc.get("identifiable")
         if isinstance(ident, list):
             bad_k = [i for i, ok in enumerate(ident) if not ok]
-            add("not identifiable", ", ".join(str(k) for k in bad_k) or "none",
+            add("not identifiable", _ranges(bad_k) or "none",
                 f"knots whose one-sigma is unbounded or too large to tell (method: "
                 f"{unc.get('method') or '—'}); marked × in the TF plot")
         if unc.get("sigma") is not None or unc.get("lam") is not None:

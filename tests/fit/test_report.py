@@ -149,9 +149,9 @@ def test_dvr_report_rebuilds_an_old_run_folder(tmp_path, capsys):
     # a run with an uncertainty estimate lists the knots that are not identifiable
     (old / "metrics.json").write_text(json.dumps({"uncertainty": {
         "absorption": [0.1, None, 0.2], "emission": [[0.1] * 3] * 3,
-        "identifiable": [True, False, True], "method": "laplace"}}))
+        "identifiable": [True, False, False], "method": "laplace"}}))
     html = write_html(old).read_text()
-    assert re.search(r"not identifiable</td><td>1</td>", html) and "laplace" in html
+    assert re.search(r"not identifiable</td><td>1–2</td>", html) and "laplace" in html
     (old / "metrics.json").write_text("{not json")
     with pytest.raises(ValueError, match="valid JSON"):
         write_html(old)
