@@ -43,7 +43,8 @@ from dvr.jax import CallCounts, DrjitRenderer
 
 from .blas import blas_threads
 
-__all__ = ["DrjitModel", "NormalBlocks", "lm_gain", "LM_TAU", "BLOCK_RAYS"]
+__all__ = ["DrjitModel", "LocalBlocks", "NormalBlocks", "ray_blocks", "lm_gain", "LM_TAU",
+           "BLOCK_RAYS"]
 
 #: LM damping relative to the mean curvature at the start: see :func:`lm_gain`
 LM_TAU = 1e-8
@@ -136,17 +137,56 @@ class NormalBlocks:
         return G
 
 
-def ray_blocks(problem, block_rays: int = BLOCK_RAYS) -> list[np.ndarray]:
+def ray_blocks(problem, block_rays: int = BLOCK_RAYS, views=None) -> list[np.ndarray]:
     """Indices (into the problem's rays) of the hit rays, one array per block: each
-    view's hit rays in order, cut into runs of at most ``block_rays``."""
-    out, start = [], 0
+    view's hit rays in order (of ``views``, default every training view), cut into runs of
+    at most ``block_rays``."""
+    out, starts = [], np.cumsum([0] + [c.pixels for c in problem.cameras])
     hit = problem.hit
-    for c in problem.cameras:
-        idx = start + np.nonzero(hit[start:start + c.pixels])[0]
-        for a in range(0, idx.size, block_rays):
-            out.append(idx[a:a + block_rays])
-        start += c.pixels
+    for v in (range(len(problem.cameras)) if views is None else views):
+        a, b = starts[v], starts[v + 1]
+        idx = a + np.nonzero(hit[a:b])[0]
+        for i in range(0, idx.size, block_rays):
+            out.append(idx[i:i + block_rays])
     return out
+
+
+class LocalBlocks:
+    """The ray blocks of a problem's training views (or of ``views`` of them), rendered in
+    this process: the block evaluator of :class:`DrjitModel`. A distributed one
+    (``fit.distributed``) has the same three methods over the same blocks in the same
+    order, so that the sums over blocks come out the same to the bit.
+
+    Each block keeps its Dr.Jit renderer (``dvr.jax.DrjitRenderer`` over the block's rays)
+    and its targets and weights (float64 ``(n, 4)``)."""
+
+    def __init__(self, problem, views=None, block_rays: int = BLOCK_RAYS):
+        index = np.nonzero(problem.hit)[0]
+        pos = np.full(problem.rays.count, -1)
+        pos[index] = np.arange(index.size)
+        self.blocks = []
+        for idx in ray_blocks(problem, block_rays, views):
+            r = DrjitRenderer(problem.volume, problem.cameras, problem.knots, problem.settings,
+                              keep=idx, rays=problem.rays)
+            j = pos[idx]
+            self.blocks.append((r, problem.res_target[j].astype(np.float64),
+                                problem.res_weight[j].astype(np.float64)))
+
+    def normal_blocks(self, q, k, robust=None) -> list[NormalBlocks]:
+        """One :class:`NormalBlocks` per block at knot values ``(q, κ)`` (one primal render
+        and one Jacobian replay each), in block order."""
+        with blas_threads(1):
+            return [NormalBlocks.of(*r.jacobian(q, k), tgt, w, robust)
+                    for r, tgt, w in self.blocks]
+
+    def images(self, q, k) -> np.ndarray:
+        """RGBA ``(n, 4)`` of every block's rays, concatenated in block order."""
+        return np.concatenate([r.render(q, k) for r, _, _ in self.blocks])
+
+    def jacobians(self, q, k) -> list[tuple]:
+        """Every block's ``(img, Jq, Jk)`` (``DrjitRenderer.jacobian``), in block order."""
+        with blas_threads(1):
+            return [r.jacobian(q, k) for r, _, _ in self.blocks]
 
 
 def prior_gram(problem, lam: float, z, params=None) -> np.ndarray:
@@ -173,10 +213,11 @@ class DrjitModel:
     """Residuals of the free pre-activations ``y`` and their Jacobian, on Dr.Jit (module
     docstring); ``mode`` is ``"compressed"`` (default, the prior of weight ``lam`` inside)
     or ``"full"`` (image residuals only; the caller appends the prior's). ``robust``: a
-    :class:`fit.robust.RobustLoss` or None."""
+    :class:`fit.robust.RobustLoss` or None. ``evaluator``: what renders the ray blocks —
+    :class:`LocalBlocks` (default) or a distributed one with the same methods."""
 
     def __init__(self, problem, z_fixed, mode: str = "compressed", block_rays: int = BLOCK_RAYS,
-                 *, lam: float = 0.0, robust=None):
+                 *, lam: float = 0.0, robust=None, evaluator=None):
         if mode not in ("compressed", "full"):
             raise bad("DrjitModel", "mode", mode, "'compressed' or 'full'")
         self.p = problem
@@ -186,16 +227,7 @@ class DrjitModel:
         self.z_fixed = np.asarray(z_fixed, dtype=np.float64)
         self.P = problem.n_params
         self.counts = CallCounts()
-        index = np.nonzero(problem.hit)[0]
-        pos = np.full(problem.rays.count, -1)
-        pos[index] = np.arange(index.size)
-        self.blocks = []
-        for idx in ray_blocks(problem, block_rays):
-            r = DrjitRenderer(problem.volume, problem.cameras, problem.knots, problem.settings,
-                              keep=idx, rays=problem.rays)
-            j = pos[idx]
-            self.blocks.append((r, problem.res_target[j].astype(np.float64),
-                                problem.res_weight[j].astype(np.float64)))
+        self.evaluator = LocalBlocks(problem, block_rays=block_rays) if evaluator is None else evaluator
         self.target = problem.res_target.astype(np.float32)
         self.w = problem.res_weight.astype(np.float32)
         self.M = int(self.target.size)
@@ -237,10 +269,8 @@ class DrjitModel:
         """The :class:`NormalBlocks` of all ray blocks at knot values ``(q, κ)``: one
         primal render and one Jacobian replay per block, summed in block order."""
         total = NormalBlocks.zeros(self.p.knots)
-        with blas_threads(1):
-            for r, tgt, w in self.blocks:
-                img, Jq, Jk = r.jacobian(q, k)
-                total = total + NormalBlocks.of(img, Jq, Jk, tgt, w, self.robust)
+        for b in self.evaluator.normal_blocks(q, k, self.robust):
+            total = total + b
         self.counts.forward += 1
         self.counts.jacobian += 1
         return total
@@ -284,7 +314,7 @@ class DrjitModel:
 
     # -- full -------------------------------------------------------------------------
     def _images(self, q, k):
-        return np.concatenate([r.render(q, k) for r, _, _ in self.blocks])
+        return self.evaluator.images(q, k)
 
     def raw_residuals(self, y) -> np.ndarray:
         """The image residuals ``w·(img − target)`` at ``y`` (n, 4), before any robust
@@ -309,8 +339,7 @@ class DrjitModel:
         if hit is not None:
             return hit
         z, q, k = self.qk(y)
-        with blas_threads(1):
-            parts = [r.jacobian(q, k) for r, _, _ in self.blocks]
+        parts = self.evaluator.jacobians(q, k)
         self.counts.forward += 1
         self.counts.jacobian += 1
         img = np.concatenate([p[0] for p in parts])
