@@ -160,12 +160,25 @@ def jacobian(m, path, table, knots: int, background, final, jac, ray_index):
     (the same for every channel c) and ``jac[… + 1 + c] = ∂out_c/∂κ_k`` for
     c = R, G, B, A, where r = ``ray_index`` (UInt32 per ray) and ``jac`` a zeroed Float of
     N·R·5. Per channel, the κ entry is the adjoint term of the step with δC = e_c and
-    δT·T_end = −bg_c·T_end (RGB = C + bg·T_end), and ∂A/∂κ = δ·T_end."""
+    δT·T_end = −bg_c·T_end (RGB = C + bg·T_end), and ∂A/∂κ = δ·T_end.
+
+    Each sample touches the two knots of its segment k: its five terms go to knot k with
+    weight 1 − f and to k + 1 with f. They are summed in registers while the ray stays in
+    one segment, and written out (``scatter_add``) only when it leaves it: a step into the
+    next segment up (down) carries the shared knot's sums over and writes out the other
+    knot's — five writes instead of ten per sample. Different rays write to different
+    rows, so the writes need no atomics (``ReduceMode.NoConflicts``)."""
     C_final, T_end = final
     R = int(knots)
     tail = C_final + m.Array3f(*background) * T_end  # C_after + T_end·bg before the step
+    n_col = JACOBIAN_COLUMNS
 
-    def body(i, Cacc, T):
+    def write(knot, sums, mask):
+        base = (ray_index * R + knot) * n_col
+        for j, v in enumerate(sums):
+            dr.scatter_add(jac, v, base + j, mask, mode=dr.ReduceMode.NoConflicts)
+
+    def body(i, Cacc, T, k_cur, *acc):
         active = path.alive(i, T)
         smp = path.sample(i, active)
         k, f, val, _ = tf_lookup(m, table, smp.s, R, active)
@@ -174,15 +187,26 @@ def jacobian(m, path, table, knots: int, background, final, jac, ray_index):
         Cacc = Cacc + contribute(q, T, stp)
         g_k = q * (T * stp.dw) - stp.delta * (tail - Cacc)
         g5 = (T * stp.w, g_k.x, g_k.y, g_k.z, stp.delta * T_end)
-        base = (ray_index * R + k) * JACOBIAN_COLUMNS
-        for j, gj in enumerate(g5):
-            dr.scatter_add(jac, gj * (1.0 - f), base + j, active)
-            dr.scatter_add(jac, gj * f, base + JACOBIAN_COLUMNS + j, active)
+        lo, hi = acc[:n_col], acc[n_col:]
+        same, up, down = k == k_cur, k == k_cur + 1, k + 1 == k_cur
+        started = active & (i > 0)
+        write(k_cur, lo, started & ~same & ~down)  # knot k_cur is left behind
+        write(k_cur + 1, hi, started & ~same & ~up)  # knot k_cur + 1 is left behind
+        new_lo = [dr.select(same, a, dr.select(up, b, 0.0)) + g * (1.0 - f)
+                  for a, b, g in zip(lo, hi, g5)]
+        new_hi = [dr.select(same, b, dr.select(down, a, 0.0)) + g * f
+                  for a, b, g in zip(lo, hi, g5)]
+        acc = [dr.select(active, n, o) for n, o in zip(new_lo + new_hi, acc)]
         T = dr.select(active, T * stp.att, T)
-        return i + 1, Cacc, T
+        return (i + 1, Cacc, T, dr.select(active, k, k_cur), *acc)
 
-    dr.while_loop(state=(m.UInt32(0), m.Array3f(0.0), m.Float(1.0)),
-                  cond=lambda i, c, T: path.alive(i, T), body=body, label="dvr_jacobian")
+    init = (m.UInt32(0), m.Array3f(0.0), m.Float(1.0), m.UInt32(0)) + tuple(
+        m.Float(0.0) for _ in range(2 * n_col))
+    out = dr.while_loop(state=init, cond=lambda i, c, T, *_: path.alive(i, T), body=body,
+                        label="dvr_jacobian")
+    hit = path.alive(m.UInt32(0), m.Float(1.0))
+    write(out[3], out[4:4 + n_col], hit)
+    write(out[3] + 1, out[4 + n_col:], hit)
 
 
 def visibility(m, path, table, knots: int, bins: int, out):
