@@ -19,6 +19,14 @@ Fields (times are the best of several runs, seconds):
                          image loss against a fixed target image.
     backward_s           (forward + replayed adjoint + reading the knot gradients) − forward_s.
     backward_over_forward  backward_s / forward_s.
+    jacobian_s           one Jacobian call as LM makes it (``dvr.jax.DrjitRenderer.jacobian``:
+                         a primal render, then the replay that writes every hit ray's
+                         derivatives with respect to every knot, N×R×5 floats, copied to
+                         NumPy) on the rays that hit the box, with the TF resampled to
+                         R = 64 knots (the fitting benchmark's knot count);
+                         ``jacobian_primal_s`` is the primal render of the same renderer.
+    jacobian_over_forward  (jacobian_s − jacobian_primal_s) / jacobian_primal_s: the cost
+                         of one replay in forward passes (issue target ≤ 3).
     peak_mb_by_steps     for 128, 512 and 2048 samples on the central ray (same image): the
                          growth of the peak resident set (``ru_maxrss``, MB) over one
                          gradient pass, each in a fresh subprocess, measured from right before
@@ -139,6 +147,24 @@ class _DrJit:
         return g
 
 
+def _jacobian_cost(s, reps, knots: int = 64) -> dict:
+    """``jacobian_s``, ``jacobian_primal_s``, ``jacobian_over_forward`` (module docstring)."""
+    import numpy as np
+
+    from dvr.jax import DrjitRenderer
+
+    tf = s["tf"] if s["tf"].knots == knots else s["tf"].resampled(knots)
+    st = s["scene"].settings.with_(step=s["step"], jitter_seed=None, early_termination=None)
+    r = DrjitRenderer(s["volume"], [s["cam"]], knots, st, keep=s["L"] > 0)
+    q, k = tf.emission.astype(np.float32), tf.absorption.astype(np.float32)
+    r.render(q, k)
+    r.jacobian(q, k)  # compile both
+    tp = min(_best(lambda: r.render(q, k), reps))
+    tj = min(_best(lambda: r.jacobian(q, k), reps))
+    return {"jacobian_s": tj, "jacobian_primal_s": tp, "jacobian_knots": knots,
+            "jacobian_over_forward": (tj - tp) / tp}
+
+
 def _best(fn, reps):
     ts = []
     for _ in range(reps):
@@ -250,6 +276,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="64×64 image, fewer repetitions")
     ap.add_argument("--no-jax", action="store_true", help="skip the JAX reference")
+    ap.add_argument("--out", help="also write the JSON object to this file")
     args = ap.parse_args(argv)
     size = 64 if args.quick else 256
     reps = 3 if args.quick else 5
@@ -289,6 +316,7 @@ def main(argv=None) -> int:
     out["forward_s"] = f
     out["backward_s"] = fb - f
     out["backward_over_forward"] = (fb - f) / f
+    out.update(_jacobian_cost(s, reps))
     out["loss"] = "L2: sum over pixels and RGBA of (image - target)^2; target = image of 0.8*q, 0.7*kappa; grads w.r.t. q and kappa knots"
 
     for key, what in (("peak_mb_by_steps", "mem"), ("peak_mb_by_steps_warm", "mem-warm")):
@@ -328,7 +356,10 @@ def main(argv=None) -> int:
     out["timing_note"] = (f"best of {reps} runs (JAX: best of 3) on a shared {os.cpu_count()}-core "
                           "machine; a load average above the core count means other processes "
                           "competed for the CPUs")
-    print(json.dumps(out))
+    text = json.dumps(out)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    print(text)
     return 0
 
 
