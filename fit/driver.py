@@ -48,6 +48,7 @@ import numpy as np
 
 from dvr.errors import bad
 from dvr.jax import DrjitRenderer
+from dvr.march import CompileClock
 from dvr.model import TransferFunction
 
 from .blas import blas_threads
@@ -55,10 +56,10 @@ from .checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from .evidence import evidence, initial_lambda, posterior
 from .interrupts import is_interrupt, sigint_to_flag
 from .metrics import psnr
-from .model import LM_TAU, DrjitModel
+from .model import LM_TAU, DrjitModel, LocalBlocks
 from .problem import FitProblem
 from .robust import EFFICIENCY_95, RobustLoss
-from .runners import ADAM_SMOOTH, DEFAULTS, SOLVERS, AdamRunner, make_runner
+from .runners import ADAM_SMOOTH, ADAM_TUNED, DEFAULTS, SOLVERS, AdamRunner, make_runner, solver_params
 
 __all__ = ["fit", "FitResult", "fingerprint", "MAX_ROUNDS"]
 
@@ -150,18 +151,21 @@ def _validate(problem, solver, max_steps, rtol, atol, time_budget, init):
 def fit(problem: FitProblem, solver: str = "lm", **options) -> FitResult:
     """Fit the problem's transfer function (keyword options: :func:`_fit`). NumPy's
     OpenBLAS runs single-threaded meanwhile (``fit.blas``): beside Dr.Jit's and XLA's
-    thread pools on two cores, its threads made a 257² Cholesky take 170 ms instead of 1."""
-    with blas_threads(1):
-        return _fit(problem, solver, **options)
+    thread pools on two cores, its threads made a 257² Cholesky take 170 ms instead of 1.
+    Dr.Jit's kernel compilation is timed meanwhile (``dvr.march.CompileClock``) and
+    reported with JAX's in ``compile_seconds``, apart from the solver's time."""
+    with blas_threads(1), CompileClock() as clock:
+        return _fit(problem, solver, clock, **options)
 
 
-def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: int = 0,
+def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "flat", seed: int = 0,
         max_steps: int | None = None, time_budget: float | None = None,
         rtol: float | None = None, atol: float | None = None, run_dir=None,
         resume: bool = False, checkpoint: bool = True, callback=None, progress: bool = True,
         jacobian: str = "compressed", linear_solver=None, trace_heldout: bool = True,
         patience: int | None = None, stall_rtol: float = 1e-3, ftol: float = 1e-12,
-        adam_smooth: float = ADAM_SMOOTH) -> FitResult:
+        adam_smooth: float = ADAM_SMOOTH, adam_lr: float | None = None,
+        adam_loss: str | None = None) -> FitResult:
     """Fit the problem's transfer function (see the module docstring).
 
     Args:
@@ -192,6 +196,9 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         ftol: they stop ("converged") once the loss L (½·mean squared residual) is below
             this: 1e-12 is an RMS residual of 1.4e-6 of the peak radiance, ~117 dB, beyond
             which exact synthetic targets only lose float32 digits.
+        adam_smooth, adam_lr, adam_loss: the DiffDVR Adam's prior weight and the Adams'
+            learning rate and loss (``l1``/``l2``, tuned Adam only); defaults in
+            ``fit.runners``.
     """
     t_wall = time.perf_counter()
     max_steps, rtol, atol = _validate(problem, solver, max_steps, rtol, atol, time_budget, init)
@@ -199,17 +206,19 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
     if resume and ck_path is None:
         raise bad("fit", "resume", resume, "False, or True together with run_dir")
     fp = fingerprint(problem, solver, init, seed,
-                     jacobian + (f"/{adam_smooth}" if solver == "adam" else ""))
+                     jacobian + (f"/{adam_smooth}/{adam_lr}/{adam_loss}" if "adam" in solver
+                                 else ""))
     if patience is None:
         patience = 200 if solver == "bfgs" else 10
 
-    # -- start point ----------------------------------------------------------------
+    # -- start point (in the pre-activations of the solver's parametrisation) --------
+    par = solver_params(problem, solver)
     if solver == "adam":
         z0 = np.random.default_rng(int(seed)).standard_normal((problem.knots, 4))
     else:
         z0 = problem.start_z(init)
     z_fixed = z0.copy()
-    y0 = problem.params.y_of(z0)
+    y0 = par.y_of(z0)
 
     meta0, arrays0 = None, None
     if resume:
@@ -223,9 +232,28 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         z_fixed = np.asarray(arrays0["z_fixed"], dtype=np.float64)
         y0 = np.asarray(arrays0["y"], dtype=np.float64)
 
+    first_order = "adam" in solver
     t_setup, c_setup = time.perf_counter(), time.process_time()
+    evaluators: dict = {}
+
+    def evaluator():
+        """The one block evaluator every compressed model of this fit shares (built on
+        first use): LM-JAX's JAX reference, else Dr.Jit."""
+        if "ev" not in evaluators:
+            if solver == "lm_jax":
+                from .reference_blocks import ReferenceBlocks
+
+                evaluators["ev"] = ReferenceBlocks(problem)
+            else:
+                evaluators["ev"] = LocalBlocks(problem)
+        return evaluators["ev"]
+
+    def _model(lam_, robust_) -> DrjitModel:
+        return DrjitModel(problem, z_fixed, "compressed", lam=lam_, robust=robust_,
+                          evaluator=evaluator())
+
     kind = None if problem.loss == "l2" else problem.loss
-    rounds = solver != "adam" and (problem.auto_smoothness or (kind and problem.noise_sigma is None))
+    rounds = not first_order and (problem.auto_smoothness or (kind and problem.noise_sigma is None))
     extra_models: list = []  # models that only served the evidence or the robust scale
     if meta0 is not None:
         rnd, lam, scale = int(meta0.get("round", 0)), float(meta0["lam"]), meta0.get("robust_scale")
@@ -235,12 +263,12 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         scale = None
         if kind and problem.noise_sigma:
             scale = EFFICIENCY_95[kind] * problem.noise_sigma
-        elif kind:  # from the residuals at the start: wide, but outliers far beyond it
-            extra_models.append(_model(problem, z_fixed, 0.0, None))
+        elif kind and not first_order:  # from the residuals at the start: wide, but
+            extra_models.append(_model(0.0, None))  # outliers far beyond it
             scale = _mad_scale(kind, problem, extra_models[-1], y0)
-        lam = 0.0 if solver == "adam" else problem.smoothness
-        if solver != "adam" and problem.auto_smoothness:
-            extra_models.append(_model(problem, z_fixed, 0.0, None))
+        lam = 0.0 if first_order else problem.smoothness
+        if not first_order and problem.auto_smoothness:
+            extra_models.append(_model(0.0, None))
             blocks0 = extra_models[-1].blocks_at(y0)
             lam = initial_lambda(problem, blocks0)
             if init == "scene":  # a start that may be right already: its own evidence
@@ -250,14 +278,20 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
     def robust_of(c):
         return None if (kind is None or c is None) else RobustLoss(kind, float(c))
 
-    def build(y, gain):
+    def build(y, gain, previous=None):
         return make_runner(problem, solver, z_fixed, y, rtol=rtol, atol=atol, jacobian=jacobian,
                            linear_solver=linear_solver, gain=gain, adam_smooth=adam_smooth,
-                           lam=lam, robust=robust_of(scale))
+                           adam_lr=adam_lr, adam_loss=adam_loss, lam=lam,
+                           robust=robust_of(scale),
+                           evaluator=None if first_order else evaluator(),
+                           blocks_from=previous)
 
-    runner = build(y0, None if meta0 is None else meta0.get("gain"))
-    setup_s = time.perf_counter() - t_setup  # LM gain calibration, the first λ: counted below
-    setup_cpu = time.process_time() - c_setup
+    runner = build(y0, None if meta0 is None else meta0.get("gain"),
+                   extra_models[-1] if extra_models else None)
+    # LM gain calibration, the first λ: counted below; compilation apart
+    compile_s = clock.take() + getattr(evaluators.get("ev"), "compile_s", 0.0)
+    setup_s = time.perf_counter() - t_setup - compile_s
+    setup_cpu = time.process_time() - c_setup - compile_s
     ho_rend = (DrjitRenderer(problem.volume, problem.heldout, problem.knots, problem.settings)
                if (problem.heldout and trace_heldout) else None)
 
@@ -286,11 +320,7 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
                           "continuing from its current iterate with a fresh solver state")
 
     def calls():
-        if solver == "lm_jax":  # JAX passes: linearize's primal, one JVP, one P-tangent jacfwd
-            n = it - it_round
-            c = {"forward": n, "jvp": n, "jacobian": n}
-        else:
-            c = runner.counts.as_dict()
+        c = runner.counts.as_dict()  # lm_jax: passes of the JAX reference
         out = {k: int(calls0.get(k, 0)) + int(c.get(k, 0)) for k in _COUNT_KEYS}
         cal = runner.objective.calibration
         side = [m.counts for m in extra_models] + ([cal] if cal is not None else [])
@@ -307,7 +337,8 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         m = runner.objective.model
         if m is not None and m.mode == "compressed" and m.lam == lam and m.robust == robust_of(scale):
             return m
-        m = _model(problem, z_fixed, lam, robust_of(scale))
+        m = _model(lam, robust_of(scale))
+        m.share_blocks(runner.objective.model)
         extra_models.append(m)
         return m
 
@@ -319,7 +350,7 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
             new_scale = _mad_scale(kind, problem, m, y)
         new_lam = lam
         if problem.auto_smoothness:
-            theta = problem.params.theta(problem.params.z_of_y(y, z_fixed))
+            theta = par.theta(par.z_of_y(y, z_fixed))
             new_lam = evidence(problem, m.blocks_at(y), theta, lam, problem.noise_sigma).lam
         lam_moved = abs(np.log(max(new_lam, 1e-300) / max(lam, 1e-300))) > np.log(LAM_SETTLED)
         scale_moved = new_scale is not None and (scale is None or abs(new_scale / scale - 1) > 0.1)
@@ -332,7 +363,7 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
             return None
         if last_psnr["y"] is not None and np.array_equal(last_psnr["y"], y):
             return last_psnr["v"]
-        q, k = problem.params.qk(problem.params.z_of_y(y, z_fixed))
+        q, k = par.qk(par.z_of_y(y, z_fixed))
         img = ho_rend.render(q, k).reshape(problem.heldout_targets.shape)
         v = psnr(img, problem.heldout_targets)
         last_psnr.update(y=y.copy(), v=v)
@@ -365,15 +396,20 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         bar = tqdm(total=max_steps, initial=min(it0, max_steps), desc=f"fit {solver}",
                    unit="it", dynamic_ncols=True, file=sys.stderr)
     t_call = time.perf_counter()
+    fresh = True  # the runner's first step compiles it
     try:
         with sigint_to_flag(flag):
             while it < max_steps:
                 t0, c0 = time.perf_counter(), time.process_time()
                 stp = runner.step()
                 dt, dc = time.perf_counter() - t0, time.process_time() - c0
-                if it == it0:
+                if fresh:
                     dt -= runner.compile_s  # report compilation separately
                     dc -= runner.compile_cpu
+                    compile_s += runner.compile_s
+                    fresh = False
+                dj = clock.take()  # Dr.Jit kernels compiled in this iteration
+                dt, dc, compile_s = dt - dj, dc - dj, compile_s + dj
                 solve_s += dt
                 solve_cpu += dc
                 it += 1
@@ -410,12 +446,15 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
                         extra_models.clear()
                         lam, scale = nxt
                         rnd, it_round = rnd + 1, it
-                        runner = build(best["y"], runner.gain)
+                        runner = build(best["y"], runner.gain, side_model())
+                        fresh = True
                         best = {"loss": float("inf"), "y": best["y"].copy(), "it": it}
                         stall = {"ref": float("inf"), "it": it}
                         status = "max_steps"
-                    solve_s += time.perf_counter() - t0
-                    solve_cpu += time.process_time() - c0
+                    dj = clock.take()
+                    compile_s += dj
+                    solve_s += time.perf_counter() - t0 - dj
+                    solve_cpu += time.process_time() - c0 - dj
                 save(it, "running")
                 if callback is not None:
                     callback(dict(rec, solver=solver, y=y_now, calls=calls()))
@@ -436,21 +475,30 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
             bar.close()
     if status != "interrupted" or it > it0:
         save(it, status)
-    z_best = problem.params.z_of_y(best["y"], z_fixed)
+    z_own = par.z_of_y(best["y"], z_fixed)
+    tf_best = TransferFunction(*par.qk(z_own))
+    # the result speaks the problem's parametrisation (DiffDVR's Adam moves another)
+    z_best = z_own if par is problem.params else problem.params.z_of(tf_best.emission,
+                                                                      tf_best.absorption)
+    y_best = problem.params.y_of(z_best)
     t0, c0 = time.perf_counter(), time.process_time()
-    unc, ev_info = _uncertainty(problem, side_model(), best["y"], z_best, lam)
-    solve_s += time.perf_counter() - t0
-    solve_cpu += time.process_time() - c0
+    if first_order:
+        z_fixed = z_best
+    unc, ev_info = _uncertainty(problem, side_model(), y_best, z_best, lam)
+    dj = clock.take()
+    compile_s += dj
+    solve_s += time.perf_counter() - t0 - dj
+    solve_cpu += time.process_time() - c0 - dj
     ev_info.update(rounds=round_log + [{"round": rnd, "lam": lam, "robust_scale": scale,
                                         "iterations": it - it_round, "status": status,
                                         "best_loss": best["loss"]}],
                    lam=lam, robust_scale=scale, smoothness=problem.smoothness, loss=problem.loss)
     return FitResult(
-        solver=solver, problem=problem, z_best=z_best, tf=problem.z_to_tf(z_best),
+        solver=solver, problem=problem, z_best=z_best, tf=tf_best,
         best_loss=best["loss"], best_iteration=best["it"], iterations=it,
         accepted_steps=runner.accepted_steps(), status=status, history=history,
         renderer_calls=calls(), solve_seconds=solve_s, solve_cpu_seconds=solve_cpu,
-        wall_seconds=time.perf_counter() - t_wall, compile_seconds=runner.compile_s,
+        wall_seconds=time.perf_counter() - t_wall, compile_seconds=compile_s,
         seed=int(seed), init=("random_normal" if isinstance(runner, AdamRunner) else init),
         resumed_from=resumed_from,
         options={"max_steps": max_steps, "rtol": rtol, "atol": atol, "time_budget": time_budget,
@@ -458,7 +506,10 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
                  "residual_gain": runner.gain, "lm_tau": LM_TAU,
                  "patience": patience, "stall_rtol": stall_rtol, "ftol": ftol,
                  "setup_seconds": setup_s,
-                 "adam_smooth": adam_smooth if solver == "adam" else None},
+                 "adam_smooth": adam_smooth if solver == "adam" else None,
+                 "adam_lr": (runner.lr if isinstance(runner, AdamRunner) else None),
+                 "adam_loss": ("l1" if solver == "adam" else (adam_loss or ADAM_TUNED["loss"])
+                               if solver == "adam_tuned" else None)},
         message=message, uncertainty=unc, evidence=ev_info)
 
 
@@ -466,10 +517,6 @@ def _mad_scale(kind, problem, model, y) -> float:
     """The robust loss's scale ``k·1.4826·MAD`` of the image residuals at ``y``."""
     r = model.raw_residuals(y)[problem.res_weight > 0]
     return EFFICIENCY_95[kind] * 1.4826 * max(float(np.median(np.abs(r))), 1e-12)
-
-
-def _model(problem, z_fixed, lam, robust) -> DrjitModel:
-    return DrjitModel(problem, z_fixed, "compressed", lam=lam, robust=robust)
 
 
 def _uncertainty(problem, model, y, z, lam):

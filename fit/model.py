@@ -275,6 +275,13 @@ class DrjitModel:
         self.counts.jacobian += 1
         return total
 
+    def share_blocks(self, other: "DrjitModel | None") -> None:
+        """Reuse ``other``'s cached :class:`NormalBlocks` (they do not depend on λ) when it
+        renders with the same kind of evaluator and the same robust loss."""
+        if (other is not None and other is not self and other.robust == self.robust
+                and type(other.evaluator) is type(self.evaluator)):
+            self._blocks.update(other._blocks)
+
     def blocks_at(self, y) -> NormalBlocks:
         """:meth:`normal_blocks` at the free pre-activations ``y`` (the last few cached)."""
         y, key = self._key(y)

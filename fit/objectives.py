@@ -1,15 +1,15 @@
 """What each solver minimises, as JAX functions of the free pre-activations ``y``.
 
 - :func:`least_squares` — the residual vector for LM/GN on Dr.Jit: the compressed normal
-  equations (the prior inside) or the full residuals (:class:`fit.model.DrjitModel`), or
+  equations (the prior inside; rendered by Dr.Jit or, for LM-JAX, by the JAX reference:
+  the model's evaluator) or the full residuals (:class:`fit.model.DrjitModel`), or
   the plain JVP bridge (``dvr.jax.jax_render_jvp``); for the last two the prior residuals
   ``√(λM)·L·θ`` of :mod:`fit.params` are appended;
-- :func:`least_squares_jax` — the same residuals rendered by the pure-JAX reference
-  (``dvr.verify.reference``), for the renderer comparison;
 - :func:`l2_loss` — the problem's loss L as one scalar (BFGS), gradients from the replayed
   adjoint (``dvr.jax.jax_render_vjp``);
-- :func:`adam_loss` — the DiffDVR loss: mean |image residual| + ``smooth`` × mean over
-  knots and channels of (q̂_{k+1} − q̂_k)² with q̂ = q/q_scale.
+- :func:`adam_loss` — a first-order loss: DiffDVR's (mean |image residual| + ``smooth``
+  × mean squared first difference of the colours in [0, 1]) or the plain L1 / L2 image
+  loss of the tuned Adam.
 
 Each takes the prior weight ``lam`` (λ of the loss) and an optional robust loss
 (:class:`fit.robust.RobustLoss`, the image residuals ``r`` become ``ψ(r)``) and returns an
@@ -31,7 +31,7 @@ from dvr.jax import CallCounts, DrjitRenderer, jax_render_jvp, jax_render_vjp
 
 from .model import DrjitModel
 
-__all__ = ["Objective", "least_squares", "least_squares_jax", "l2_loss", "adam_loss",
+__all__ = ["Objective", "least_squares", "l2_loss", "adam_loss",
            "JACOBIANS"]
 
 #: the Jacobian paths of LM/GN on Dr.Jit
@@ -124,29 +124,6 @@ def least_squares(problem, z_fixed, jacobian: str = "compressed", gain: float = 
     return _scaled(problem, Objective(fn, size, model.counts, model, gain=gain), robust)
 
 
-def least_squares_jax(problem, z_fixed, gain: float = 1.0, *, lam: float = 0.0,
-                      robust=None) -> Objective:
-    """The LM residuals rendered by the pure-JAX reference (every image residual)."""
-    from dvr.verify import reference
-
-    rays, h, st = problem.rays, problem.hit, problem.settings
-    qk, _ = _qk(problem, z_fixed)
-    grid = jnp.asarray(problem.volume.normalized())
-    o = jnp.asarray(rays.origins[h], jnp.float32)
-    d = jnp.asarray(rays.directions[h], jnp.float32)
-    xi = None if st.jitter_seed is None else jnp.asarray(rays.xi[h])
-    vol = problem.volume
-
-    def render(q, k):
-        return reference.render_rays(grid, q, k, o, d, spacing=vol.spacing, origin=vol.origin,
-                                     step_length=problem.step_length, background=st.background,
-                                     jitter=xi, early_termination=st.early_termination)
-
-    image_res = _image_residual(render, qk, problem, robust)
-    fn, size = _with_prior(problem, z_fixed, image_res, problem.res_target.size, gain, lam)
-    return _scaled(problem, Objective(fn, size, CallCounts(), None, gain=gain), robust)
-
-
 def _scaled(problem, obj: Objective, robust=None) -> Objective:
     # optimistix reports ½Σr² of the gained residuals; L = that / (M g²) + the misses' part
     obj.loss_scale = 1.0 / (problem.n_residuals * obj.gain ** 2)
@@ -172,20 +149,33 @@ def l2_loss(problem, z_fixed, scale: float = 1.0, *, lam: float = 0.0, robust=No
     return Objective(loss, None, rend.counts, None, loss_scale=1.0 / scale)
 
 
-def adam_loss(problem, z_fixed, smooth: float) -> Objective:
-    """The DiffDVR loss (module docstring) through the replayed adjoint."""
+def adam_loss(problem, z_fixed, smooth: float = 0.0, params=None, loss: str = "l1") -> Objective:
+    """A first-order loss through the replayed adjoint: the mean image loss over the M
+    residuals, ``l1`` (Σ|r|/M, DiffDVR's) or ``l2`` (½Σr²/M, the problem's L without a
+    prior), plus ``smooth`` × the mean over knots and channels of (c_{k+1} − c_k)² with
+    c the colours of a :class:`fit.params.ColourParametrisation` (DiffDVR's prior, in
+    its [0, 1] units) — or of q/q_scale for the problem's own parametrisation.
+    ``params``: the parametrisation of ``y`` (default the problem's)."""
+    if loss not in ("l1", "l2"):
+        raise bad("adam_loss", "loss", loss, "'l1' or 'l2'")
+    par = problem.params if params is None else params
     rend = _hit_renderer(problem)
     f = jax_render_vjp(rend)
-    qk, _ = _qk(problem, z_fixed)
+    zf = jnp.asarray(z_fixed, jnp.float32)
     tgt, w = jnp.asarray(problem.res_target), jnp.asarray(problem.res_weight)
     M, q_scale = problem.n_residuals, problem.q_scale
+    colour = getattr(par, "colour", None)
 
-    def loss(y, args):
-        q, k = qk(y)
+    def fn(y, args):
+        z = par.z_of_y(y, zf, jnp)
+        q, k = par.qk(z, jnp)
         r = (f(q, k) - tgt) * w
-        l1 = jnp.sum(jnp.abs(r)) / M
-        # the prior on the RGB emission table, in the problem's units q̂ = q/q_scale
-        # (= softplus of the pre-activations Adam moves)
-        return l1 + smooth * jnp.mean(jnp.diff(q / q_scale, axis=0) ** 2), None
+        out = jnp.sum(jnp.abs(r)) / M if loss == "l1" else 0.5 * jnp.sum(r * r) / M
+        if smooth:
+            c = colour(z, jnp) if colour is not None else q / q_scale
+            out = out + smooth * jnp.mean(jnp.diff(c, axis=0) ** 2)
+        return out, None
 
-    return Objective(loss, None, rend.counts, None)
+    # L2 without a prior is the problem's loss L less the constant of the missed rays
+    offset = problem.miss_loss(None) if (loss == "l2" and not smooth) else 0.0
+    return Objective(fn, None, rend.counts, None, loss_offset=offset)

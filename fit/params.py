@@ -30,7 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["softplus", "sigmoid", "softplus_inv", "Parametrisation", "CurvaturePrior"]
+__all__ = ["softplus", "sigmoid", "softplus_inv", "logit", "Parametrisation",
+           "ColourParametrisation", "CurvaturePrior"]
 
 
 def softplus(z, xp=np):
@@ -48,6 +49,12 @@ def softplus_inv(v, floor: float = 1e-4):
     softplus⁻¹(floor) ≈ −9.2, so its gradient is small but not zero)."""
     v = np.maximum(np.asarray(v, dtype=np.float64), floor)
     return np.where(v > 30.0, v, np.log(np.expm1(np.minimum(v, 30.0))))
+
+
+def logit(c, eps: float = 1e-4):
+    """``z`` with ``sigmoid(z) = c``, c clipped to [eps, 1 − eps] (NumPy)."""
+    c = np.clip(np.asarray(c, dtype=np.float64), eps, 1.0 - eps)
+    return np.log(c) - np.log1p(-c)
 
 
 @dataclass(frozen=True)
@@ -106,6 +113,46 @@ class Parametrisation:
         """θ = (q, κ) of pre-activations ``z``, ``(R, 4)`` (columns q_R, q_G, q_B, κ)."""
         q, k = self.qk(z, xp)
         return xp.concatenate([q, k[:, None]], axis=1)
+
+
+@dataclass(frozen=True)
+class ColourParametrisation(Parametrisation):
+    """DiffDVR's parametrisation (Weiss & Westermann 2021): a colour in [0, 1] and an
+    absorption per knot, the emission their product,
+
+        c_{k,c} = sigmoid(z_{k,c}),   κ_k = κ_scale · softplus(z_{k,3}),
+        q_{k,c} = colour_scale · c_{k,c} · κ_k
+
+    (``colour_scale``: the radiance of colour 1, e.g. the targets' brightest value, so
+    that an opaque region, whose radiance tends to q/κ, shows ``colour_scale·c``). Used by
+    the DiffDVR Adam baseline only; :meth:`colour` gives the units its prior acts on."""
+
+    colour_scale: float = 1.0
+
+    def colour(self, z, xp=np):
+        """The colours ``c (R, 3)`` in [0, 1]."""
+        return sigmoid(z[:, :3], xp)
+
+    def qk(self, z, xp=np):
+        k = self.k_scale * softplus(z[:, 3], xp)
+        return self.colour_scale * self.colour(z, xp) * k[:, None], k
+
+    def chain(self, z, xp=np):
+        raise NotImplementedError("ColourParametrisation: q depends on two pre-activations "
+                                  "(no elementwise chain rule); only first-order solvers use it")
+
+    def z_of(self, q, k) -> np.ndarray:
+        k = np.asarray(k, dtype=np.float64)
+        z = np.empty((self.knots, 4))
+        z[:, 3] = softplus_inv(k / self.k_scale)
+        kk = self.k_scale * softplus(z[:, 3])
+        z[:, :3] = logit(np.asarray(q) / (self.colour_scale * kk[:, None]))
+        return z
+
+    def flat_z(self) -> np.ndarray:
+        z = np.zeros((self.knots, 4))  # colour ½, κ = κ_scale·ln 2
+        z[:, 3] = float(softplus_inv(1.0))
+        return z
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,12 @@ checkpoint. Families:
   ``BFGS``) through its ``init``/``step``/``terminate``; least squares use the residual
   vector of an :class:`fit.objectives.Objective`, BFGS a scalar loss;
 - :class:`AdamRunner` — Adam (Kingma & Ba 2015) on a scalar loss; it has no convergence
-  test of its own (``stops_on_tolerance`` is False).
+  test of its own (``stops_on_tolerance`` is False). Two set-ups: ``adam``, DiffDVR's
+  protocol (its colour parametrisation, :func:`solver_params`; L1 + 0.4 × colour
+  smoothness; lr 0.8; 200 iterations; random start), and ``adam_tuned``, the best Adam we
+  found (the problem's parametrisation and flat start like LM, the learning rate and loss
+  of :data:`ADAM_TUNED` chosen by ``bench/fit.py --tune-adam`` on another scene, no
+  iteration cap: a time budget ends it).
 
 :func:`make_runner` builds the runner of a named solver (:data:`SOLVERS`). A new solver
 family is a new subclass here and an entry in :func:`make_runner`.
@@ -34,9 +39,10 @@ from . import objectives as obj
 from .model import DrjitModel, lm_gain
 
 __all__ = ["SOLVERS", "DEFAULTS", "AbstractRunner", "OptxRunner", "AdamRunner", "Step",
-           "make_runner", "ADAM_LR", "ADAM_BETAS", "ADAM_EPS", "ADAM_SMOOTH"]
+           "make_runner", "solver_params", "ADAM_LR", "ADAM_BETAS", "ADAM_EPS", "ADAM_SMOOTH",
+           "ADAM_TUNED"]
 
-SOLVERS = ("lm", "gn", "bfgs", "adam", "lm_jax")
+SOLVERS = ("lm", "gn", "bfgs", "adam", "adam_tuned", "lm_jax")
 
 #: per-solver defaults: max_steps, rtol, atol
 DEFAULTS = {
@@ -44,12 +50,17 @@ DEFAULTS = {
     "gn": dict(max_steps=150, rtol=1e-5, atol=1e-7),
     "bfgs": dict(max_steps=1000, rtol=1e-6, atol=1e-9),
     "adam": dict(max_steps=200, rtol=0.0, atol=0.0),
+    "adam_tuned": dict(max_steps=100_000, rtol=0.0, atol=0.0),
     "lm_jax": dict(max_steps=150, rtol=1e-5, atol=1e-7),
 }
 ADAM_LR = 0.8
 ADAM_BETAS = (0.9, 0.999)
 ADAM_EPS = 1e-8
-ADAM_SMOOTH = 0.4  # weight of the RGB smoothness prior (mean squared first difference of q̂)
+ADAM_SMOOTH = 0.4  # weight of DiffDVR's colour smoothness prior (mean squared first difference)
+#: the tuned Adam's learning rate and loss: the best of ``bench/fit.py --tune-adam`` on
+#: the tooth (``docs/generated/adam_tuning.json``; ``tests/fit/test_adam_tuning.py``
+#: checks that they agree)
+ADAM_TUNED = {"lr": 0.1, "loss": "l2"}
 
 
 @dataclass
@@ -195,7 +206,8 @@ class AdamRunner(AbstractRunner):
         mh = self.m / (1 - b1 ** self.t)
         vh = self.v / (1 - b2 ** self.t)
         self.y = self.y - self.lr * mh / (np.sqrt(vh) + self.eps)
-        return Step(False, "", float(val) * self.objective.loss_scale, y_before)
+        loss = float(val) * self.objective.loss_scale + self.objective.loss_offset
+        return Step(False, "", loss, y_before)
 
     def current_y(self) -> np.ndarray:
         return self.y.copy()
@@ -211,36 +223,59 @@ class AdamRunner(AbstractRunner):
         return True
 
 
+def solver_params(problem, solver: str):
+    """The parametrisation a solver moves: the problem's (:class:`fit.params.
+    Parametrisation`), or for ``adam`` DiffDVR's :class:`fit.params.ColourParametrisation`
+    with colour 1 at the targets' brightest RGB value."""
+    if solver != "adam":
+        return problem.params
+    from .params import ColourParametrisation
+
+    par = problem.params
+    scale = float(np.max(problem.targets[..., :3])) or 1.0
+    return ColourParametrisation(par.knots, par.q_scale, par.k_scale, par.free, colour_scale=scale)
+
+
 def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
                 jacobian: str = "compressed", linear_solver=None, gain: float | None = None,
-                adam_smooth: float = ADAM_SMOOTH, lam: float = 0.0,
-                robust=None) -> AbstractRunner:
+                adam_smooth: float = ADAM_SMOOTH, adam_lr: float | None = None,
+                adam_loss: str | None = None, lam: float = 0.0, robust=None,
+                evaluator=None, blocks_from: DrjitModel | None = None) -> AbstractRunner:
     """The runner of ``solver`` (:data:`SOLVERS`) on ``problem`` from the iterate ``y0``,
     with the prior weight ``lam`` and the robust loss ``robust`` (None: least squares;
-    the DiffDVR Adam has its own loss and ignores both).
+    both Adams have their own losses and ignore both).
 
     LM (and LM-JAX) scale the residuals by :func:`fit.model.lm_gain` (``gain``: the value
     a checkpoint recorded, else calibrated here from the first Jacobian, which LM then
     reuses); the linear solver is ``lineax.Normal(lineax.Cholesky())`` (on the M×P systems
     ~10× faster than QR, whose XLA CPU implementation was also 2.4× slower on the tiny
-    compressed system)."""
+    compressed system). ``evaluator``: what renders the ray blocks of the compressed
+    models (:class:`fit.model.LocalBlocks` on Dr.Jit by default; LM-JAX's is a
+    :class:`fit.reference_blocks.ReferenceBlocks`); ``blocks_from``: a model whose cached
+    normal-equation sums (same robust loss) the new one may reuse."""
     if solver not in SOLVERS:
         raise bad("fit", "solver", solver, f"one of {list(SOLVERS)}")
     if solver in ("lm", "gn", "lm_jax"):
+        if solver == "lm_jax" and evaluator is None:
+            from .reference_blocks import ReferenceBlocks
+
+            evaluator = ReferenceBlocks(problem)
+        compressed = jacobian == "compressed" or solver == "lm_jax"
+        model = None
+        if compressed or gain is None:
+            model = DrjitModel(problem, z_fixed, "compressed", lam=lam, robust=robust,
+                               evaluator=evaluator)
+            model.share_blocks(blocks_from)
         cal = None
         if gain is None:
             if solver == "gn":
                 gain = 1.0  # Gauss–Newton is invariant to the residual scale
             else:
-                cal = DrjitModel(problem, z_fixed, "compressed", lam=lam, robust=robust)
-                cal.mark_evaluated(y0)
-                gain = lm_gain(cal, y0)
-        if solver == "lm_jax":
-            objective = obj.least_squares_jax(problem, z_fixed, gain, lam=lam, robust=robust)
-        else:
-            reuse = cal if jacobian == "compressed" else None
-            objective = obj.least_squares(problem, z_fixed, jacobian, gain, reuse, lam=lam,
-                                          robust=robust)
+                model.mark_evaluated(y0)
+                gain = lm_gain(model, y0)
+                cal = model
+        objective = obj.least_squares(problem, z_fixed, "compressed" if compressed else jacobian,
+                                      gain, model if compressed else None, lam=lam, robust=robust)
         if cal is not None and objective.model is not cal:
             objective.calibration = cal.counts  # replays that only set the gain
         ls = linear_solver if linear_solver is not None else lx.Normal(lx.Cholesky())
@@ -253,4 +288,10 @@ def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
         objective = obj.l2_loss(problem, z_fixed, scale=float(problem.n_residuals), lam=lam,
                                 robust=robust)
         return OptxRunner(optx.BFGS(rtol=rtol, atol=atol), objective, y0)
-    return AdamRunner(obj.adam_loss(problem, z_fixed, adam_smooth), y0)
+    if solver == "adam":
+        return AdamRunner(obj.adam_loss(problem, z_fixed, adam_smooth,
+                                        solver_params(problem, solver), "l1"), y0,
+                          lr=ADAM_LR if adam_lr is None else adam_lr)
+    return AdamRunner(obj.adam_loss(problem, z_fixed, 0.0, problem.params,
+                                    adam_loss or ADAM_TUNED["loss"]), y0,
+                      lr=ADAM_TUNED["lr"] if adam_lr is None else adam_lr)

@@ -4,7 +4,8 @@
 the default comes from ``DVR_BACKEND`` (else ``"llvm"``). :func:`types` gives the array
 types of the active backend in float32 or float64. :func:`device_grid` and
 :func:`device_rays` upload a volume's s grid and a batch of rays once per type set and
-keep the copies in the model objects' ``cache``; :func:`rgba_numpy` reads RGBA back.
+keep the copies in the model objects' ``cache``; :func:`rgba_numpy` reads RGBA back;
+:class:`CompileClock` measures the time Dr.Jit spends compiling kernels.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from ..errors import bad
 
 __all__ = ["set_backend", "backend", "types", "Ray", "device_rays", "device_grid",
-           "device_floats", "rgba_numpy"]
+           "device_floats", "rgba_numpy", "CompileClock"]
 
 _BACKEND = {"name": None, "module": None}
 _TYPES: dict = {}
@@ -115,3 +116,27 @@ def device_floats(m, values):
 def rgba_numpy(out) -> np.ndarray:
     """RGBA per ray (an Array4f) as a NumPy array ``(N, 4)``."""
     return np.stack([out.x.numpy(), out.y.numpy(), out.z.numpy(), out.w.numpy()], axis=1)
+
+
+class CompileClock:
+    """Seconds Dr.Jit spends compiling kernels, for timings that report compilation apart.
+
+    Inside ``with CompileClock() as clock:`` Dr.Jit records every kernel launch
+    (``JitFlag.KernelHistory``); :meth:`take` returns the backend (LLVM or CUDA) compile
+    time, in seconds, of the launches since the last call that missed Dr.Jit's in-memory
+    kernel cache (a kernel loaded from the disk cache ``~/.drjit`` counts its loading
+    time). Tracing and execution are not compilation and are not counted."""
+
+    def __enter__(self) -> "CompileClock":
+        self._prev = dr.flag(dr.JitFlag.KernelHistory)
+        dr.kernel_history()  # drop what an earlier user left
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        return self
+
+    def take(self) -> float:
+        return sum(float(k.get("backend_time", 0.0)) for k in dr.kernel_history()
+                   if not k.get("cache_hit", 0)) / 1000.0
+
+    def __exit__(self, *exc) -> None:
+        dr.kernel_history()
+        dr.set_flag(dr.JitFlag.KernelHistory, self._prev)

@@ -5,7 +5,8 @@ LM and GN without the prior recover the TF exactly up to float32 round-off (< 1e
 with the default prior (λ from the evidence) LM stays within 1e-3; BFGS (first-order curvature from
 gradients only) stalls early (< 0.3, held-out PSNR > 35 dB); Adam (DiffDVR protocol, 200
 iterations, L1 + 0.4 × RGB smoothness, random start) only has to reduce its loss and get
-κ within 0.2 (its prior biases q). The three Jacobian paths and LM-JAX take the same
+κ within 0.5 (its prior and parametrisation bias the TF), the tuned Adam to cut its
+loss five-fold within its time budget. The three Jacobian paths and LM-JAX take the same
 steps; the compressed normal equations are the Gauss–Newton model of the full residuals."""
 
 from __future__ import annotations
@@ -46,12 +47,34 @@ def test_bfgs_recovers_roughly(problem, tf_err):
 
 def test_adam_baseline_descends(problem, tf_err):
     res = fit(problem, "adam", seed=3, progress=False)
-    assert res.iterations == 200
+    assert res.iterations == 200 and res.options["adam_lr"] == 0.8
     losses = [h["loss"] for h in res.history]
     assert losses[-1] < 0.5 * losses[0]
-    assert tf_err(res, problem)["kappa"] < 0.2
+    assert tf_err(res, problem)["kappa"] < 0.5
+    # DiffDVR's parametrisation: q = colour_scale · c · κ with the colour c in [0, 1]
+    scale = float(np.max(problem.targets[..., :3]))
+    k = res.tf.absorption
+    c = res.tf.emission[k > 1e-6] / (scale * k[k > 1e-6, None])
+    assert c.size and np.all(c <= 1 + 1e-5) and np.all(c >= 0)
     again = fit(problem, "adam", seed=3, max_steps=5, progress=False)
     assert np.allclose([h["loss"] for h in again.history], losses[:5], rtol=1e-4)  # seeded
+
+
+def test_tuned_adam_runs_to_its_time_budget(problem):
+    """The tuned Adam: the problem's parametrisation, the flat start (the same first loss
+    as LM's), its own learning rate and loss, stopped by the time budget."""
+    from fit.runners import ADAM_TUNED
+
+    res = fit(problem, "adam_tuned", time_budget=3.0, progress=False, trace_heldout=False)
+    assert res.status == "time_budget" and res.iterations > 20
+    assert res.options["adam_lr"] == ADAM_TUNED["lr"]
+    losses = [h["loss"] for h in res.history]
+    assert losses[-1] < 0.2 * losses[0]
+    if ADAM_TUNED["loss"] == "l2":  # the problem's own loss L (no prior) at the flat start
+        m = DrjitModel(problem, problem.start_z("flat"))
+        r = m.raw_residuals(problem.params.y_of(problem.start_z("flat")))
+        L0 = 0.5 * float(np.sum(r.astype(np.float64) ** 2)) / problem.n_residuals + problem.miss_loss()
+        assert np.isclose(losses[0], L0, rtol=1e-4)
 
 
 def test_jacobian_paths_agree(problem):
