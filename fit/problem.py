@@ -19,7 +19,8 @@ Residuals (all training views, pixels whose ray hits the volume box: the others 
 depend on the TF, they only add a constant to the loss): ``w·(RGB − RGB*)/peak`` and
 ``w·(A − A*)``, with ``peak`` the peak target radiance (:func:`fit.targets.peak_radiance`:
 the 99.5th percentile of the pixels' brightest channel) and ``w`` optional per-pixel
-(or per-pixel-and-channel) mask weights ≥ 0. The loss is
+(or per-pixel-and-channel) mask weights ≥ 0 (a pixel whose weights are all 0 is not
+rendered: a mask, or a random subset of the pixels for a cheaper fit). The loss is
 
     L = ½·(1/M)·Σ ρ(residual) + ½·λ·Σ_f ∫₀¹ (f̃''(s))² ds
 
@@ -169,7 +170,11 @@ class FitProblem:
     def _prepare(self):
         vol = self.volume
         self.rays = Rays.from_cameras(self.cameras, vol, self.settings.jitter_seed)
-        self.hit = self.rays.hit
+        # rays whose pixel has weight 0 in every channel carry no residual: not rendered
+        # (a pixel mask, or a random subset of the pixels for a cheaper fit)
+        self.hit = self.rays.hit.copy()
+        if self.weights is not None:
+            self.hit &= np.any(self.weights.reshape(-1, 4) > 0, axis=1)
         if not self.hit.any():
             raise bad("FitProblem", "cameras", f"{len(self.cameras)} views",
                       "views whose rays hit the volume box (no training ray does)")

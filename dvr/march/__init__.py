@@ -11,8 +11,8 @@
 
 from .backend import (CompileClock, Ray, backend, device_floats, device_grid, device_rays, rgba_numpy,
                       set_backend, types)
-from .passes import (EA, JACOBIAN_COLUMNS, Material, adjoint, jacobian, primal, tangent,
-                     visibility)
+from .passes import (EA, JACOBIAN_COLUMNS, Material, adjoint, jacobian, primal,
+                     sample_counts, tangent, visibility)
 from .paths import Segments, VolumeRays
 from .settings import MarchSettings
 from .step import ea_step, gather_hat, pack_table, phi_series, sample_s, scatter_hat, tf_lookup
@@ -20,5 +20,5 @@ from .step import ea_step, gather_hat, pack_table, phi_series, sample_s, scatter
 __all__ = ["CompileClock", "EA", "JACOBIAN_COLUMNS", "MarchSettings", "Material", "Ray", "Segments",
            "VolumeRays", "adjoint", "backend", "device_floats", "device_grid", "device_rays",
            "ea_step", "gather_hat", "jacobian", "pack_table", "phi_series", "primal",
-           "rgba_numpy", "sample_s", "scatter_hat", "set_backend", "tangent", "tf_lookup",
+           "rgba_numpy", "sample_counts", "sample_s", "scatter_hat", "set_backend", "tangent", "tf_lookup",
            "types", "visibility"]

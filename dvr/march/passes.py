@@ -17,7 +17,9 @@ EA uses (q, κ) as they are; shading modulates them) and applies the step's form
   (each sample touches the two knots of its segment);
 - :func:`visibility` — how much of each s value the images see: every sample's weight
   ``T·w`` (its path length, with the attenuation inside the step, times the transmittance
-  in front of it) added to a histogram over s.
+  in front of it) added to a histogram over s;
+- :func:`sample_counts` — where the rays sample s, without a transfer function: integer
+  counts per bin of s and each knot's summed hat weight.
 
 Mitsuba's PRB integrators serve primal and adjoint from one ``sample()``; here the
 step's pieces (sample, TF, weights, adjoint and tangent terms) are shared functions and
@@ -33,7 +35,7 @@ from .step import (adjoint_terms, contribute, ea_step, gather_hat, scatter_hat, 
                    tf_lookup)
 
 __all__ = ["Material", "EA", "primal", "adjoint", "tangent", "jacobian", "visibility",
-           "JACOBIAN_COLUMNS"]
+           "sample_counts", "JACOBIAN_COLUMNS"]
 
 
 class Material:
@@ -227,3 +229,28 @@ def visibility(m, path, table, knots: int, bins: int, out):
 
     dr.while_loop(state=(m.UInt32(0), m.Float(1.0)), cond=lambda i, T: path.alive(i, T),
                   body=body, label="dvr_visibility")
+
+
+def sample_counts(m, path, knots: int, bins: int, counts, weight, Float64):
+    """Count the samples of every ray without a transfer function (T = 1, early
+    termination ignored): add 1 to ``counts[⌊s·bins⌋]`` (a zeroed UInt32 of ``bins``)
+    and each sample's hat weights to ``weight`` (a zeroed ``Float64`` of ``knots``):
+    ``1 − f`` to knot k and ``f`` to k + 1, with ``u = s·(R − 1)``, ``k = min(⌊u⌋, R − 2)``,
+    ``f = u − k``. Integer counts and float64 weights stay exact beyond float32's 2²⁴."""
+    nb, R = int(bins), int(knots)
+
+    def cond(i):
+        return path.boundary(i) < path.ray.t_far
+
+    def body(i):
+        active = cond(i)
+        s = dr.clip(path.sample(i, active).s, 0.0, 1.0)
+        dr.scatter_add(counts, m.UInt32(1), dr.minimum(m.UInt32(s * float(nb)), nb - 1), active)
+        u = s * float(R - 1)
+        k = dr.minimum(m.UInt32(u), R - 2)
+        f = Float64(u - m.Float(k))
+        dr.scatter_add(weight, 1.0 - f, k, active)
+        dr.scatter_add(weight, f, k + 1, active)
+        return (i + 1,)
+
+    dr.while_loop(state=(m.UInt32(0),), cond=cond, body=body, label="dvr_sample_counts")
