@@ -105,6 +105,8 @@ class FitResult:
     uncertainty: dict | None = None
     #: the rounds: λ, robust scale, iterations, and the final noise estimate
     evidence: dict | None = None
+    #: held-out PSNR (dB) of the best iterate, when the problem has held-out views
+    heldout_psnr: float | None = None
 
 
 def fingerprint(problem: FitProblem, solver: str, init: str, seed: int, jacobian: str) -> str:
@@ -165,7 +167,8 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
         jacobian: str = "compressed", linear_solver=None, trace_heldout: bool = True,
         patience: int | None = None, stall_rtol: float = 1e-3, ftol: float = 1e-12,
         adam_smooth: float = ADAM_SMOOTH, adam_lr: float | None = None,
-        adam_loss: str | None = None) -> FitResult:
+        adam_loss: str | None = None, heldout_every: int = 1,
+        lm_tau: float | None = None) -> FitResult:
     """Fit the problem's transfer function (see the module docstring).
 
     Args:
@@ -187,7 +190,9 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
             KeyboardInterrupt there stops the fit like Ctrl-C.
         jacobian: ``"compressed"``, ``"full"`` or ``"bridge"`` (LM/GN).
         linear_solver: a lineax solver for LM/GN (default ``Normal(Cholesky())``).
-        trace_heldout: render the held-out views after every iteration (for the trace).
+        trace_heldout: render the held-out views after every iteration (for the trace);
+            ``heldout_every``: only after every n-th one (large views are slow to render).
+            ``FitResult.heldout_psnr`` is always the best iterate's.
         patience, stall_rtol: LM/GN/BFGS/lm_jax also stop ("stalled") when the best loss
             has not dropped by the fraction ``stall_rtol`` (default 0.1 %) within
             ``patience`` iterations (default 10; BFGS 200, its progress comes in bursts):
@@ -199,6 +204,8 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
         adam_smooth, adam_lr, adam_loss: the DiffDVR Adam's prior weight and the Adams'
             learning rate and loss (``l1``/``l2``, tuned Adam only); defaults in
             ``fit.runners``.
+        lm_tau: LM's initial damping relative to the mean curvature
+            (:func:`fit.model.lm_gain`, default ``fit.model.LM_TAU``).
     """
     t_wall = time.perf_counter()
     max_steps, rtol, atol = _validate(problem, solver, max_steps, rtol, atol, time_budget, init)
@@ -210,6 +217,11 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
                                  else ""))
     if patience is None:
         patience = 200 if solver == "bfgs" else 10
+    if isinstance(heldout_every, bool) or not isinstance(heldout_every, (int, np.integer)) \
+            or heldout_every < 1:
+        raise bad("fit", "heldout_every", heldout_every, "an integer >= 1")
+    if lm_tau is not None and not (np.isfinite(lm_tau) and lm_tau > 0):
+        raise bad("fit", "lm_tau", lm_tau, "a damping > 0 or None (the default)")
 
     # -- start point (in the pre-activations of the solver's parametrisation) --------
     par = solver_params(problem, solver)
@@ -281,7 +293,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
     def build(y, gain, previous=None):
         return make_runner(problem, solver, z_fixed, y, rtol=rtol, atol=atol, jacobian=jacobian,
                            linear_solver=linear_solver, gain=gain, adam_smooth=adam_smooth,
-                           adam_lr=adam_lr, adam_loss=adam_loss, lam=lam,
+                           adam_lr=adam_lr, adam_loss=adam_loss, lm_tau=lm_tau, lam=lam,
                            robust=robust_of(scale),
                            evaluator=None if first_order else evaluator(),
                            blocks_from=previous)
@@ -416,7 +428,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
                 loss_y, y_now = stp.loss, stp.y
                 if np.isfinite(loss_y) and loss_y < best["loss"]:
                     best = {"loss": float(loss_y), "y": y_now.copy(), "it": it}
-                hp = heldout_psnr(y_now) if trace_heldout else None
+                hp = heldout_psnr(y_now) if (trace_heldout and it % heldout_every == 0) else None
                 rec = {"iteration": it, "seconds": solve_s, "cpu_seconds": solve_cpu,
                        "loss": loss_y, "heldout_psnr": hp, "round": rnd, "lam": lam}
                 history.append(rec)
@@ -475,6 +487,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
             bar.close()
     if status != "interrupted" or it > it0:
         save(it, status)
+    best_psnr = heldout_psnr(best["y"]) if ho_rend is not None else None  # not timed
     z_own = par.z_of_y(best["y"], z_fixed)
     tf_best = TransferFunction(*par.qk(z_own))
     # the result speaks the problem's parametrisation (DiffDVR's Adam moves another)
@@ -503,14 +516,14 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
         resumed_from=resumed_from,
         options={"max_steps": max_steps, "rtol": rtol, "atol": atol, "time_budget": time_budget,
                  "jacobian": jacobian if solver in ("lm", "gn") else None,
-                 "residual_gain": runner.gain, "lm_tau": LM_TAU,
+                 "residual_gain": runner.gain, "lm_tau": LM_TAU if lm_tau is None else lm_tau,
                  "patience": patience, "stall_rtol": stall_rtol, "ftol": ftol,
                  "setup_seconds": setup_s,
                  "adam_smooth": adam_smooth if solver == "adam" else None,
                  "adam_lr": (runner.lr if isinstance(runner, AdamRunner) else None),
                  "adam_loss": ("l1" if solver == "adam" else (adam_loss or ADAM_TUNED["loss"])
                                if solver == "adam_tuned" else None)},
-        message=message, uncertainty=unc, evidence=ev_info)
+        message=message, uncertainty=unc, evidence=ev_info, heldout_psnr=best_psnr)
 
 
 def _mad_scale(kind, problem, model, y) -> float:

@@ -239,7 +239,8 @@ def solver_params(problem, solver: str):
 def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
                 jacobian: str = "compressed", linear_solver=None, gain: float | None = None,
                 adam_smooth: float = ADAM_SMOOTH, adam_lr: float | None = None,
-                adam_loss: str | None = None, lam: float = 0.0, robust=None,
+                adam_loss: str | None = None, lm_tau: float | None = None,
+                lam: float = 0.0, robust=None,
                 evaluator=None, blocks_from: DrjitModel | None = None) -> AbstractRunner:
     """The runner of ``solver`` (:data:`SOLVERS`) on ``problem`` from the iterate ``y0``,
     with the prior weight ``lam`` and the robust loss ``robust`` (None: least squares;
@@ -247,7 +248,7 @@ def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
 
     LM (and LM-JAX) scale the residuals by :func:`fit.model.lm_gain` (``gain``: the value
     a checkpoint recorded, else calibrated here from the first Jacobian, which LM then
-    reuses); the linear solver is ``lineax.Normal(lineax.Cholesky())`` (on the M×P systems
+    reuses, with the damping ``lm_tau``); the linear solver is ``lineax.Normal(lineax.Cholesky())`` (on the M×P systems
     ~10× faster than QR, whose XLA CPU implementation was also 2.4× slower on the tiny
     compressed system). ``evaluator``: what renders the ray blocks of the compressed
     models (:class:`fit.model.LocalBlocks` on Dr.Jit by default; LM-JAX's is a
@@ -272,7 +273,7 @@ def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
                 gain = 1.0  # Gauss–Newton is invariant to the residual scale
             else:
                 model.mark_evaluated(y0)
-                gain = lm_gain(model, y0)
+                gain = lm_gain(model, y0, lm_tau)
                 cal = model
         objective = obj.least_squares(problem, z_fixed, "compressed" if compressed else jacobian,
                                       gain, model if compressed else None, lam=lam, robust=robust)
