@@ -9,20 +9,23 @@ starting point (``--init scene``) and the last ``--heldout K`` (default 2) views
 out of the fit for validation.
 
 Writes ``RUN_DIR/transfer.toml``, ``metrics.json``, ``fit_tf.png``, ``fit_loss.png``,
-``views/*.png``, ``fitted/*.exr`` (``fit.report``) and ``checkpoint.npz`` after every
-iteration; ``--resume`` continues from it.
+``views/*.png``, ``fitted/*.exr``, ``report.html`` (``fit.report``, ``fit.html_report``)
+and ``checkpoint.npz`` after every iteration; ``--resume`` continues from it (and rewrites
+the report).
 
 The run folder (``fit.rundir``): a folder that holds anything is refused unless
 ``--resume`` (continue the run in it; the checkpoint must be of the same problem) or
 ``--overwrite`` (start again: the files a fit writes there are removed first, others
 stay). The report is written into a temporary folder inside RUN_DIR and moved into place
-at the end, ``metrics.json`` last, so a crash never leaves half a report.
+at the end, ``metrics.json`` last, so a crash never leaves half a report; ``report.html``
+is then rebuilt from the files in place (it names the run folder).
 
 Ctrl-C (``fit.interrupts``): before the first iteration it stops at once (nothing was
 computed, nothing is written); during the fit the first stops after the current
 iteration and a second one at once; either way the best result is written and the exit
 status is 130. Ctrl-C while the result is written only makes the exit status 130. Prints
-the run folder at the end.
+the run folder and then the report page ``RUN_DIR/report.html``: the last line of stdout
+is the report's path.
 """
 
 from __future__ import annotations
@@ -198,6 +201,7 @@ def run(args, callback=None) -> int:
     docstring). Bad input raises (``dvr.cli`` turns it into a message and exit 2)."""
     from .checkpoint import CHECKPOINT_NAME
     from .driver import fit
+    from .html_report import write_html
     from .interrupts import sigint_deferred, sigint_policy
     from .report import write_report
     from .rundir import FIT_OWNED, FIT_REPORT, claim, clear, publish, staging
@@ -227,8 +231,12 @@ def run(args, callback=None) -> int:
         with sigint_deferred():  # nothing interrupts writing the result
             with staging(out, FIT_REPORT) as stage:
                 m = write_report(stage, result, images=not args.no_images,
-                                 extra={"scene": str(args.scene), "targets": args.targets})
+                                 extra={"scene": str(args.scene), "targets": args.targets,
+                                        "argv": list(sys.argv), "cli_options": vars(args)})
+                # the page names its run folder: it is rebuilt from the files in place
+                (stage / m["report"]).unlink(missing_ok=True)
                 publish(stage, out, FIT_REPORT, last=("metrics.json",))
+            write_html(out)
             line = (f"[fit] {result.solver}: {result.iterations} iterations ({result.status}), "
                     f"loss {result.best_loss:.4g}")
             if m.get("heldout"):
@@ -236,6 +244,7 @@ def run(args, callback=None) -> int:
             if m.get("tf_error"):
                 line += f", TF error κ {m['tf_error']['kappa']:.3g} q {m['tf_error']['q']:.3g}"
             print(line, file=sys.stderr)
-            print(out)
+            print(out)  # the run folder, then the report page: the last line of stdout
+            print(out / m["report"])
     late = sig is not None and sig.deferred > 0
     return 130 if result.status == "interrupted" or late else 0

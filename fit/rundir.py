@@ -62,7 +62,7 @@ class Owned:
 _TMP = re.compile(r"\..+\.tmp-[0-9a-f]{12}(\.[^/]*)?")
 
 #: what :func:`fit.report.write_report` writes (published together by :func:`publish`)
-FIT_REPORT = Owned((r"transfer\.toml", r"metrics\.json", r"fit_tf\.png", r"fit_loss\.png",
+FIT_REPORT = Owned((r"transfer\.toml", r"metrics\.json", r"report\.html", r"fit_tf\.png", r"fit_loss\.png",
                     r"views/(train|heldout)_\d{3,}\.png", r"fitted/view_\d{3,}\.exr",
                     r"targets/view_\d{3,}\.exr"), ".dvr-fit-")
 #: all that ``dvr fit`` owns: the report and the checkpoint
