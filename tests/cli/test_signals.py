@@ -73,7 +73,7 @@ def _one(k: int, scene: Path, root: Path) -> str | None:
         return f"{where}: no complete result ({e}): {tail}"
     if m.get("status") != "interrupted" or tf.knots != 6:
         return f"{where}: status {m.get('status')!r}, {tf.knots} knots: {tail}"
-    want = ["fit_tf.png", "fit_loss.png", "checkpoint.npz", "views/train_002.png",
+    want = ["fit_tf.png", "fit_loss.png", "report.html", "checkpoint.npz", "views/train_002.png",
             "views/heldout_000.png", "fitted/view_002.exr", "targets/view_002.exr"]
     missing = [f for f in want if not (out / f).is_file()]
     leftovers = [e.name for e in out.iterdir() if e.name.startswith(".")]

@@ -127,7 +127,7 @@ def test_overwrite_removes_only_what_fit_wrote(tmp_path):
     assert _fit(sc, run, "--heldout", 0, "--max-steps", 3, "--no-images", "--overwrite") == 0
     files = set(_snapshot(run))
     assert files == {"notes.txt", "views/my_sketch.png", "checkpoint.npz", "metrics.json",
-                     "transfer.toml", "fit_tf.png", "fit_loss.png"}, files
+                     "transfer.toml", "fit_tf.png", "fit_loss.png", "report.html"}, files
     m = json.loads((run / "metrics.json").read_text())
     assert m["iterations"] == 3 and m["resumed_from"] is None and m["heldout"] is None
 
@@ -143,6 +143,8 @@ def test_resume_replaces_the_whole_report(tmp_path):
     assert not (run / "targets").exists()
     assert json.loads((run / "metrics.json").read_text())["resumed_from"] == 2
     assert not [p for p in run.iterdir() if p.name.startswith(".")]  # no staging left
+    page = (run / "report.html").read_text(encoding="utf-8")
+    assert str(run.resolve()) in page and ".dvr-fit-" not in page  # it names its folder
 
 
 def test_overwrite_refuses_to_delete_the_targets_it_reads(tmp_path, capsys):
@@ -251,7 +253,7 @@ def test_ctrl_c_while_the_report_is_written_does_not_cut_it(tmp_path, monkeypatc
     assert _fit(sc, run, "--heldout", 1, "--max-steps", 2) == 130  # done, but Ctrl-C was pressed
     m = json.loads((run / "metrics.json").read_text())
     assert m["iterations"] == 2
-    for f in ("transfer.toml", "fit_tf.png", "fit_loss.png", "views/train_003.png",
+    for f in ("transfer.toml", "fit_tf.png", "fit_loss.png", "report.html", "views/train_003.png",
               "fitted/view_003.exr", "targets/view_003.exr"):
         assert (run / f).is_file(), f
     assert "writing the result first" in capsys.readouterr().err
