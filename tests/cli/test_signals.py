@@ -8,8 +8,9 @@ delay and a second one after another random delay: the second one lands anywhere
 a Dr.Jit loop in a ``jax.pure_callback``, in the solver, in the checkpoint writer, or in
 the report writer after the fit stopped. Every run must exit with 130 and leave a run
 folder whose ``metrics.json`` parses and says ``interrupted``, whose ``transfer.toml``
-loads with the fitted knot count, with every plot and image of the report and no
-staging folder. Two runs go at a time; the seeds are fixed, so a failure can be rerun.
+loads with the fitted knot count, with every plot and page of the report (and, in every
+other run, its images) and no staging folder. Two runs go at a time; the seeds are
+fixed, so a failure can be rerun.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def _one(k: int, scene: Path, root: Path) -> str | None:
     cmd = [sys.executable, "-c", "import sys; from dvr.cli import main; sys.exit(main())",
            "fit", str(scene), "--out", str(out), "--solver", SOLVERS[k % len(SOLVERS)],
            "--knots", "6", "--heldout", "1", "--max-steps", "100000", "--rtol", "0",
-           "--atol", "0", "--time-budget", "60", "--no-progress"]
+           "--atol", "0", "--time-budget", "60", "--no-progress"] + (["--no-images"] if k % 2 else [])
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
     while not (out / "checkpoint.npz").exists() and p.poll() is None and time.monotonic() - t0 < 60:
@@ -73,8 +74,10 @@ def _one(k: int, scene: Path, root: Path) -> str | None:
         return f"{where}: no complete result ({e}): {tail}"
     if m.get("status") != "interrupted" or tf.knots != 6:
         return f"{where}: status {m.get('status')!r}, {tf.knots} knots: {tail}"
-    want = ["fit_tf.png", "fit_loss.png", "report.html", "checkpoint.npz", "views/train_002.png",
-            "views/heldout_000.png", "fitted/view_002.exr", "targets/view_002.exr"]
+    want = ["fit_tf.png", "fit_loss.png", "report.html", "checkpoint.npz"]
+    if not k % 2:  # every other run writes the images too (the report's longest part)
+        want += ["views/train_002.png", "views/heldout_000.png", "fitted/view_002.exr",
+                 "targets/view_002.exr"]
     missing = [f for f in want if not (out / f).is_file()]
     leftovers = [e.name for e in out.iterdir() if e.name.startswith(".")]
     if missing or leftovers:
