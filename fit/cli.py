@@ -48,7 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     a("--knots", type=int, default=64, metavar="R", help="TF knots to fit (default 64)")
     a("--max-steps", type=int, metavar="N",
       help="iterations (default: " + ", ".join(f"{k} {v['max_steps']}" for k, v in DEFAULTS.items()) + ")")
-    a("--time-budget", type=float, metavar="S", help="stop after S seconds")
+    a("--time-budget", type=float, metavar="S",
+      help="stop after S seconds of solver time (compilation and held-out renders not counted)")
     a("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
     a("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.npz")
     a("--smoothness", type=_smoothness, default="auto", metavar="LAMBDA",

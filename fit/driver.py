@@ -11,10 +11,10 @@ iterations, L1 + ``adam_smooth`` × RGB smoothness, random normal start from the
 
 Every iteration: loss, held-out PSNR (when the problem has held-out views), a checkpoint
 (``fit.checkpoint``), the progress bar and an optional ``callback(info)``. Stopping: the
-solver's rtol/atol test, ``max_steps`` (total iterations), ``time_budget`` (seconds of this
-call), stalling (no 0.1 % progress in ``patience`` iterations), ``ftol``, Ctrl-C (first:
-finish the iteration and stop; second: stop at once) or a ``KeyboardInterrupt`` raised by
-the callback — in every case the best iterate is kept.
+solver's rtol/atol test, ``max_steps`` (total iterations), ``time_budget`` (solver
+seconds of this call, as the trace counts them), stalling (no 0.1 % progress in
+``patience`` iterations), ``ftol``, Ctrl-C (first: finish the iteration and stop; second:
+stop at once) or a ``KeyboardInterrupt`` raised by the callback — in every case the best iterate is kept.
 
 **Rounds: λ from the evidence, the robust scale from the residuals.** With
 ``problem.smoothness = "auto"`` the fit runs in rounds: a solve at the current λ until it
@@ -181,7 +181,8 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
             (up to Dr.Jit's float32 scatter order in the adjoint, which is not
             deterministic).
         max_steps: total iterations (default per solver: ``fit.runners.DEFAULTS``).
-        time_budget: stop after this many seconds of this call (None: no limit).
+        time_budget: stop after this many solver seconds of this call (the trace's clock:
+            compilation and the held-out renders not counted; None: no limit).
         rtol, atol: optimistix stopping tolerances (Cauchy test on y and the residuals).
         run_dir: where ``checkpoint.npz`` goes (None: no checkpoints).
         resume: continue from ``run_dir/checkpoint.npz`` (exact solver state); refused
@@ -407,7 +408,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
         from tqdm import tqdm
         bar = tqdm(total=max_steps, initial=min(it0, max_steps), desc=f"fit {solver}",
                    unit="it", dynamic_ncols=True, file=sys.stderr)
-    t_call = time.perf_counter()
+    s_call = solve_s  # the budget counts this call's solver seconds
     fresh = True  # the runner's first step compiles it
     try:
         with sigint_to_flag(flag):
@@ -475,7 +476,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
                 if flag["stop"]:
                     status = "interrupted"
                     break
-                if time_budget is not None and time.perf_counter() - t_call > time_budget:
+                if time_budget is not None and solve_s - s_call > time_budget:
                     status = "time_budget"
                     break
     except BaseException as e:  # noqa: BLE001 - Ctrl-C through JAX shows up wrapped
