@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -46,6 +47,7 @@ def _time(fn, reps=5, warm=2):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=128)
+    ap.add_argument("--out", help="also write the JSON line to this file")
     a = ap.parse_args()
     sc = load_scene(ROOT / "scenes" / "ct_head.toml")
     cam = sc.cameras[0].with_size(a.size, a.size)
@@ -77,7 +79,12 @@ def main():
         "note": "both gradients are one primal pass (graph kept) + one replayed adjoint; "
                 "other processes on the machine make these timings noisy: compare within one run",
     }
-    print(json.dumps(out, indent=2))
+    out.update(command="python bench/bridge.py " + " ".join(sys.argv[1:]),
+               load_avg_1min=round(os.getloadavg()[0], 2), cpu_count=os.cpu_count())
+    text = json.dumps(out)
+    if a.out:
+        Path(a.out).write_text(text + "\n")
+    print(text)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ histograms), in this order:
 - ``adam`` — DiffDVR's protocol: its colour parametrisation (q = scale·sigmoid(z)·κ,
   κ = softplus), L1 + 0.4 × colour smoothness, lr 0.8, 200 iterations, random start;
 - ``adam_tuned`` — the best Adam we found: learning rate and loss from ``--tune-adam`` on
-  another scene (``--adam-tuning``, default ``docs/generated/adam_tuning.json``), LM's
+  another scene (``--adam-tuning``, default ``docs/generated/bench/adam_tuning.json``), LM's
   parametrisation and flat start, run for ``--adam-budget-factor`` (default 3) × LM's
   seconds;
 - ``lm_jax`` — the same LM on the same compressed normal equations, the blocks rendered
@@ -523,7 +523,7 @@ def main():
                     help="same as --size quick")
     ap.add_argument("--solvers", default=",".join(SOLVERS), help="comma-separated subset, run in this order")
     ap.add_argument("--lm-jax-budget", type=float, default=None, help="seconds (default: 900; quick 120)")
-    ap.add_argument("--adam-tuning", default=str(ROOT / "docs" / "generated" / "adam_tuning.json"),
+    ap.add_argument("--adam-tuning", default=str(ROOT / "docs" / "generated" / "bench" / "adam_tuning.json"),
                     help="the --tune-adam JSON whose best lr/loss the tuned Adam uses")
     ap.add_argument("--adam-budget-factor", type=float, default=3.0,
                     help="the tuned Adam runs for this many times LM's seconds (default 3)")

@@ -58,7 +58,7 @@ ADAM_BETAS = (0.9, 0.999)
 ADAM_EPS = 1e-8
 ADAM_SMOOTH = 0.4  # weight of DiffDVR's colour smoothness prior (mean squared first difference)
 #: the tuned Adam's learning rate and loss: the best of ``bench/fit.py --tune-adam`` on
-#: the tooth (``docs/generated/adam_tuning.json``; ``tests/fit/test_adam_tuning.py``
+#: the tooth (``docs/generated/bench/adam_tuning.json``; ``tests/docs/test_bench_tables.py``
 #: checks that they agree)
 ADAM_TUNED = {"lr": 0.1, "loss": "l2"}
 

@@ -3,7 +3,7 @@
     .venv/bin/python docs/figures/make.py                      # everything (~10 min on 2 cores)
     .venv/bin/python docs/figures/make.py --only gallery,fit   # some parts
     .venv/bin/python docs/figures/make.py --skip modes,scattering
-    .venv/bin/python docs/figures/make.py --only bench --bench-json DIR   # tables from saved JSON
+    .venv/bin/python docs/figures/make.py --only bench    # tables from docs/generated/bench/*.json
 
 Parts (``--only``/``--skip`` take comma-separated names, in this order):
 
@@ -28,12 +28,10 @@ fit            ``gallery_fit_tf.png``, ``gallery_fit_loss.png``,
 mitsuba        ``gallery_mitsuba.png`` + ``generated/gallery_mitsuba.md``: ``dvr
                crosscheck`` of the CT head (transmittance and emission) with Mitsuba 3:
                both images, the signed difference and the per-pixel z-scores
-bench          ``bench_speed.png``, ``bench_fit.png`` + ``generated/bench_tables.md`` +
-               ``generated/bench_*.json``: ``bench/render.py --quick``,
-               ``bench/bridge.py`` (and ``bench/fit.py --quick`` when it exists), run
-               here or read from ``--bench-json DIR`` (``render.json``,
-               ``bridge.json``, ``fit.json``, or the ``bench_*.json`` copies this part
-               saves: ``--bench-json docs/generated`` redraws from them)
+bench          ``bench_speed.png``, ``bench_fit.png``, ``bench_diffdvr.png`` +
+               ``generated/bench_*.md``: the tables of ``docs/benchmarks.md`` and
+               ``docs/fitting.md`` from the JSON that ``bench/all.sh`` wrote into
+               ``docs/generated/bench/`` (or ``--bench-json DIR``); it runs nothing
 modes          ``modes_*.png`` and ``modes_data.json`` of ``docs/modes.md``:
                ``docs/figures/modes.py`` (about a minute)
 scattering     ``scattering_montage.png`` of ``docs/scattering.md``:
@@ -52,7 +50,6 @@ import argparse
 import json
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -551,92 +548,20 @@ def part_mitsuba(ctx: Context) -> None:
 
 
 # ---------------------------------------------------------------------------------------
-# bench: the benchmark scripts' JSON as tables
+# bench: the benchmark scripts' JSON (bench/all.sh) as tables and figures
 # ---------------------------------------------------------------------------------------
-BENCHES = {"render": ("bench/render.py", ["--quick"]), "bridge": ("bench/bridge.py", []),
-           "fit": ("bench/fit.py", ["--quick"])}
+BENCH_DIR = ROOT / "docs" / "generated" / "bench"
 
 
 def _bench_json(ctx: Context) -> dict:
+    """Every ``NAME.json`` of the bench folder (``--bench-json DIR``, default
+    ``docs/generated/bench``), parsed; this part never runs a benchmark itself."""
+    d = ctx.bench_json or BENCH_DIR
     out = {}
-    for name, (script, args) in BENCHES.items():
-        if ctx.bench_json is not None:
-            cands = [ctx.bench_json / f"{name}.json", ctx.bench_json / f"bench_{name}.json"]
-            p = next((c for c in cands if c.is_file()), None)
-            if p is not None:
-                out[name] = json.loads(p.read_text())
-                log(f"  {name}: read {_rel(p)}")
-            else:
-                log(f"  {name}: neither {cands[0].name} nor {cands[1].name} in {ctx.bench_json}, skipped")
-            continue
-        if not (ROOT / script).is_file():
-            log(f"  {name}: {script} does not exist (yet), skipped")
-            continue
-        log(f"  {name}: running {script} {' '.join(args)}")
-        t = time.perf_counter()
-        r = subprocess.run([sys.executable, str(ROOT / script), *args], cwd=ROOT,
-                           capture_output=True, text=True)
-        if r.returncode != 0:
-            log(f"  {name}: {script} failed (status {r.returncode}):\n{r.stderr[-2000:]}")
-            continue
-        txt = r.stdout.strip()
-        out[name] = json.loads(txt[txt.index("{"):])
-        log(f"  {name}: {time.perf_counter() - t:.0f} s")
+    for p in sorted(Path(d).glob("*.json")):
+        out[p.stem] = json.loads(p.read_text().strip().splitlines()[-1])
+        log(f"  read {_rel(p)}")
     return out
-
-
-SOLVER_NAMES = {"lm": "Levenberg–Marquardt (Dr.Jit)", "gn": "Gauss–Newton (Dr.Jit)",
-                "bfgs": "BFGS (Dr.Jit gradients)", "adam": "Adam, DiffDVR protocol",
-                "lm_jax": "Levenberg–Marquardt (pure JAX)"}
-
-
-def _fit_tables(f: dict) -> str:
-    c = f.get("config", {})
-    quick = " --quick" if c.get("quick") else ""
-    text = (f"\n### Fitting (`bench/fit.py{quick}`)\n\n"
-            f"`{c.get('scene')}` with its transfer function as the ground truth: "
-            f"{c.get('views')} training views of {c.get('image', ['?'])[0]}², "
-            f"{c.get('heldout_views')} held-out views, R = {c.get('knots')} knots "
-            f"({c.get('unknowns')} unknowns; unobserved knots {c.get('unobserved_knots')} fixed), "
-            f"{c.get('fitted_pixels')} fitted pixels; LM-JAX capped at "
-            f"{_fmt(c.get('lm_jax_budget_s'))} s. Seconds are solver time (JIT compilation "
-            "and the held-out evaluation excluded).\n\n")
-    rows = []
-    for name, r in (f.get("solvers") or {}).items():
-        calls = r.get("renderer_calls") or {}
-        rows.append((SOLVER_NAMES.get(name, name) + f" (`{name}`)", r.get("iterations"),
-                     r.get("status"), _fmt(r.get("seconds")), _fmt(r.get("cpu_seconds")),
-                     ", ".join(f"{k} {v}" for k, v in calls.items() if v),
-                     _fmt(r.get("heldout_psnr"), 4), _fmt(r.get("tf_error_kappa")),
-                     _fmt(r.get("tf_error_q"))))
-    text += _table(("solver", "iterations", "status", "seconds", "CPU seconds",
-                    "renderer passes", "held-out PSNR (dB)", "TF error κ", "TF error q"), rows)
-    summ = f.get("summary") or {}
-    if summ:
-        text += "\nSummary (`summary` in the JSON):\n\n" + _table(
-            ("quantity", "value"), [(f"`{k}`", _fmt(v) if not isinstance(v, (str, bool)) else v)
-                                    for k, v in summ.items()])
-    return text
-
-
-def _plot_fit_traces(ctx: Context, f: dict) -> None:
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 3.8))
-    for name, r in (f.get("solvers") or {}).items():
-        tr = [(t, p) for t, p in (r.get("trace") or []) if p is not None and t is not None]
-        if tr:
-            t, p = zip(*tr)
-            ax.plot(np.maximum(t, 1e-3), p, "-", lw=1.4, label=SOLVER_NAMES.get(name, name))
-    ax.set_xscale("log")
-    ax.set_xlabel("solver time (s, log)")
-    ax.set_ylabel("held-out PSNR (dB)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    c = f.get("config", {})
-    ax.set_title(f"Fitting {c.get('knots')} knots to {c.get('views')} views of the CT head "
-                 f"({c.get('image', ['?'])[0]}²), bench/fit.py", fontsize=9)
-    fig.tight_layout()
-    _save(ctx, fig, "bench_fit.png", dpi=85)
 
 
 def bench_speed_figure(r: dict):
@@ -683,66 +608,25 @@ def bench_speed_figure(r: dict):
 
 
 def part_bench(ctx: Context) -> None:
-    data = _bench_json(ctx)
-    for name, d in data.items():
-        (ctx.gen / f"bench_{name}.json").write_text(json.dumps(d, indent=1) + "\n")
-        ctx.note(ctx.gen / f"bench_{name}.json")
-    text = GENERATED_NOTE.format(part="bench")
-    r = data.get("render")
-    if r:
-        text += ("\n### Renderer (`bench/render.py --quick`)\n\n"
-                 f"Workload: `{r['scene']}` view {r['view']}, {r['image'][0]}×{r['image'][1]} "
-                 f"pixels ({r['rays_hit']} of {r['rays']} rays hit the box), step "
-                 f"{r['step_world_mm']:.3g} mm (fraction {r['step_fraction']:.3g}) so that the "
-                 f"central ray takes {r['samples_middle_ray']} samples; {r['samples']:,} "
-                 f"samples in all. Backend `{r['backend']}`, {r['threads']} threads, load "
-                 f"average {r['load_avg_1min_start']} → {r['load_avg_1min_end']}.\n\n")
-        rows = [
-            ("primal samples per second", _fmt(r["samples_per_s"]),
-             _fmt(r.get("jax_samples_per_s"))),
-            ("primal render (s)", _fmt(r["primal_s"]), _fmt(r.get("jax_primal_s"))),
-            ("forward with gradients enabled + L2 loss (s)", _fmt(r["forward_s"]),
-             _fmt(r.get("jax_forward_s"))),
-            ("backward: replayed adjoint (s)", _fmt(r["backward_s"]),
-             _fmt(r.get("jax_backward_s"))),
-            ("backward / forward", _fmt(r["backward_over_forward"]),
-             _fmt(r.get("jax_backward_over_forward"))),
-            ("first call in a fresh process, kernels cached (s)", _fmt(r["first_call_s"]), "—"),
-            ("first call, empty kernel cache (s)", _fmt(r["first_call_uncached_s"]), "—"),
-        ]
-        text += _table(("quantity", "Dr.Jit (dvr.render)",
-                        f"JAX reference ({r.get('jax_image', ['—'])[0]}² image)"), rows)
-        pm = r.get("peak_mb_by_steps_warm") or {}
-        pc = r.get("peak_mb_by_steps") or {}
-        text += ("\nMemory of one gradient pass (growth of the peak resident set, MB) against "
-                 "the samples on the central ray — the replayed adjoint stores nothing per "
-                 "step:\n\n")
-        text += _table(("samples on the central ray", *pc.keys()),
-                       [("adjoint kernel compiled during the pass", *(_fmt(v) for v in pc.values())),
-                        ("adjoint kernel compiled before", *(_fmt(v) for v in pm.values())),
-                        ("whole process peak (MB)",
-                         *(_fmt(v) for v in (r.get("peak_rss_during_gradient_mb") or {}).values()))])
-    b = data.get("bridge")
-    if b:
-        text += (f"\n### JAX bridge (`bench/bridge.py`)\n\n`{b['scene']}`, "
-                 f"{b['image'][0]}×{b['image'][1]}, kernels {b['kernels']}; medians of 5 calls.\n\n")
-        text += _table(("", "direct (s)", "through JAX (s)", "overhead (s)", "overhead"),
-                       [("render", _fmt(b["render_s"]), _fmt(b["bridge_render_s"]),
-                         f"{b['overhead_render_s']:+.2g}", f"{100 * b['overhead_render_fraction']:+.0f} %"),
-                        ("value and gradient", _fmt(b["grad_direct_s"]), _fmt(b["bridge_grad_s"]),
-                         f"{b['overhead_grad_s']:+.2g}", f"{100 * b['overhead_grad_fraction']:+.0f} %")])
-    f = data.get("fit")
-    if f:
-        text += _fit_tables(f)
-    if not data:
-        text += "\n*No benchmark output was available when this file was generated.*\n"
-    _write_text(ctx, "bench_tables.md", text)
+    import benchmarks as bench_tables
 
-    if r:
-        fig = bench_speed_figure(r)
-        _save(ctx, fig, "bench_speed.png", dpi=85)
-    if f:
-        _plot_fit_traces(ctx, f)
+    data = _bench_json(ctx)
+    for name, text in bench_tables.tables(data).items():
+        _write_text(ctx, f"{name}.md", text)
+    if "render" in data:
+        _save(ctx, bench_speed_figure(data["render"]), "bench_speed.png", dpi=85)
+    plt = _plt()
+    if "fit" in data:
+        c = data["fit"]["config"]
+        fig = bench_tables.trace_figure(plt, data["fit"], f"{c['scene']}, {c['views']} views of "
+                                        f"{c['image'][0]}², R = {c['knots']}: bench/fit.py")
+        _save(ctx, fig, "bench_fit.png", dpi=85)
+    if "fit_diffdvr" in data:
+        c = data["fit_diffdvr"]["config"]
+        fig = bench_tables.trace_figure(plt, data["fit_diffdvr"], f"{c['scene']}, {c['views']} views "
+                                        f"of {c['image'][0]}², R = {c['knots']}, ray subsampling "
+                                        "1/16 → 1/4 → all: bench/fit.py --size diffdvr")
+        _save(ctx, fig, "bench_diffdvr.png", dpi=85)
 
 
 # ---------------------------------------------------------------------------------------
