@@ -37,7 +37,8 @@ problem's rays, to price the counts).
 **DiffDVR's size** (``--size diffdvr``): ``scenes/bonsai.toml`` (256³, step 0.2 voxel),
 8 Fibonacci views of 512², R = 64, LM only, coarse to fine by ray subsampling: random
 pixel subsets of 1/16 and 1/4, then every pixel, each stage starting from the previous
-stage's TF; the stages' set-up (their problems) is counted in LM's time.
+stage's TF and allowed at most 20 %, 30 % and the rest of ``--diffdvr-budget``; the
+stages' set-up (their problems) is counted in LM's time.
 
 Other modes (each one JSON line): ``--tune-adam`` (learning rate × loss grid on
 ``scenes/tooth.toml``), ``--illposed`` (views, q–κ trade-off, Jacobian spectrum),
@@ -73,6 +74,8 @@ SIZES = {
     "diffdvr": dict(scene="bonsai", image=512, knots=64, lm_jax_budget=None),
 }
 DIFFDVR_STAGES = (1 / 16, 1 / 4, 1.0)
+#: the share of the time budget each stage may use at most (the last one: what is left)
+DIFFDVR_SHARES = (0.2, 0.3, 1.0)
 TUNE_LRS = (0.003, 0.01, 0.03, 0.1, 0.3, 1.0)
 
 
@@ -288,7 +291,7 @@ def diffdvr(args):
     total_s = total_cpu = compile_s = 0.0
     tf, calls = None, {}
     budget = args.diffdvr_budget
-    for frac in DIFFDVR_STAGES:
+    for frac, share in zip(DIFFDVR_STAGES, DIFFDVR_SHARES):
         t0, c0 = time.perf_counter(), time.process_time()
         if frac < 1:
             p = FitProblem(full.volume, full.cameras, full.targets, knots=full.knots,
@@ -301,7 +304,7 @@ def diffdvr(args):
                            heldout_targets=full.heldout_targets, true_tf=full.true_tf, init_tf=tf)
         stage_setup = (time.perf_counter() - t0) if frac < 1 or tf is not None else 0.0
         stage_cpu = (time.process_time() - c0) if stage_setup else 0.0
-        left = budget - total_s - stage_setup
+        left = min(budget - total_s, share * budget) - stage_setup
         log(f"stage {frac:.4g}: {int(p.hit.sum())} rays, {left:.0f} s left")
         t1 = time.perf_counter()
         res = fit(p, "lm", init="flat" if tf is None else "scene", progress=not args.no_progress,
@@ -342,7 +345,8 @@ def diffdvr(args):
         "config": {"size": "diffdvr", "scene": "scenes/bonsai.toml", "volume": list(full.volume.data.shape),
                    "step_voxels": full.settings.step, "views": "8 fibonacci", "image": [H, W],
                    "knots": full.knots, "heldout_views": 4, "fitted_rays": int(full.hit.sum()),
-                   "stages": list(DIFFDVR_STAGES), "shared_setup_seconds": round(shared, 2),
+                   "stages": list(DIFFDVR_STAGES), "stage_budget_shares": list(DIFFDVR_SHARES),
+                   "shared_setup_seconds": round(shared, 2),
                    "budget_seconds": budget, "heldout_every": args.heldout_every},
         "machine": machine(),
         "renderer_pass_seconds": pass_seconds(full, reps=1) if args.pass_costs else None,
