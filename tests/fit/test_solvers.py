@@ -110,3 +110,23 @@ def test_lm_jax_matches_lm(problem):
     a = fit(problem, "lm", max_steps=3, progress=False, trace_heldout=False)
     b = fit(problem, "lm_jax", max_steps=3, progress=False, trace_heldout=False)
     assert np.allclose([h["loss"] for h in a.history], [h["loss"] for h in b.history], rtol=1e-3)
+
+
+def test_reference_blocks_match_drjit_blocks(problem):
+    """LM-JAX's evaluator (JAX reference, jacfwd over 2R tangents, padded blocks) builds the
+    normal-equation sums of the Dr.Jit replay: the same Gram matrix to float32 round-off."""
+    from fit.model import LocalBlocks, NormalBlocks
+    from fit.reference_blocks import ReferenceBlocks
+
+    z = problem.params.flat_z() + 0.3 * np.random.default_rng(1).standard_normal((problem.knots, 4))
+    q, k = problem.params.qk(z)
+    ref = ReferenceBlocks(problem, block_rays=300)  # several blocks, the last one padded
+    assert ref.n_blocks > 1 and ref.n_blocks * 300 > ref.n
+    a = sum(LocalBlocks(problem).normal_blocks(q, k), NormalBlocks.zeros(problem.knots))
+    b = sum(ref.normal_blocks(q, k), NormalBlocks.zeros(problem.knots))
+    Ha, ga, sa = a.theta_system()
+    Hb, gb, sb = b.theta_system()
+    assert np.allclose(Hb, Ha, rtol=1e-3, atol=1e-5 * np.abs(Ha).max())
+    assert np.allclose(gb, ga, rtol=1e-3, atol=1e-5 * np.abs(ga).max())
+    assert np.isclose(sb, sa, rtol=1e-4)
+    assert np.allclose(ref.images(q, k), LocalBlocks(problem).images(q, k), atol=1e-5)
