@@ -126,7 +126,7 @@ def test_reference_blocks_match_drjit_blocks(problem):
     b = sum(ref.normal_blocks(q, k), NormalBlocks.zeros(problem.knots))
     Ha, ga, sa = a.theta_system()
     Hb, gb, sb = b.theta_system()
-    assert np.allclose(Hb, Ha, rtol=1e-3, atol=1e-5 * np.abs(Ha).max())
-    assert np.allclose(gb, ga, rtol=1e-3, atol=1e-5 * np.abs(ga).max())
-    assert np.isclose(sb, sa, rtol=1e-4)
+    assert np.allclose(Hb, Ha, rtol=2e-5, atol=2e-6 * np.abs(Ha).max())  # measured 2e-7
+    assert np.allclose(gb, ga, rtol=2e-5, atol=2e-6 * np.abs(ga).max())
+    assert np.isclose(sb, sa, rtol=1e-6)
     assert np.allclose(ref.images(q, k), LocalBlocks(problem).images(q, k), atol=1e-5)
