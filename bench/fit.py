@@ -76,7 +76,7 @@ SIZES = {
 DIFFDVR_STAGES = (1 / 16, 1 / 4, 1.0)
 #: the share of the time budget each stage may use at most (the last one: what is left)
 DIFFDVR_SHARES = (0.2, 0.3, 1.0)
-TUNE_LRS = (0.003, 0.01, 0.03, 0.1, 0.3, 1.0)
+TUNE_LRS = (0.03, 0.1, 0.3, 1.0, 2.0, 4.0)
 
 
 def log(msg):
