@@ -257,7 +257,7 @@ def compare(args):
         if s == "adam_tuned":
             base = out["lm"]["seconds"] if "lm" in out else 60.0
             kw.update(time_budget=args.adam_budget_factor * base, adam_lr=tuning["lr"],
-                      adam_loss=tuning["loss"])
+                      adam_loss=tuning["loss"], max_steps=1_000_000)
         if args.max_steps and s in ("lm", "gn", "bfgs", "lm_jax"):
             kw["max_steps"] = args.max_steps
         out[s] = run_solver(problem, s, not args.no_progress, **kw)
@@ -366,7 +366,7 @@ def tune_adam(args):
     for loss in ("l1", "l2"):
         for lr in TUNE_LRS:
             r = run_solver(problem, "adam_tuned", not args.no_progress, adam_lr=lr, adam_loss=loss,
-                           time_budget=args.tune_budget)
+                           time_budget=args.tune_budget, max_steps=1_000_000)
             rows.append({"lr": lr, "loss": loss, "heldout_psnr": r["heldout_psnr"],
                          "best_heldout_psnr": r["best_heldout_psnr"], "iterations": r["iterations"],
                          "seconds": r["seconds"], "tf_error_kappa": r["tf_error_kappa"],

@@ -13,8 +13,8 @@ checkpoint. Families:
   protocol (its colour parametrisation, :func:`solver_params`; L1 + 0.4 × colour
   smoothness; lr 0.8; 200 iterations; random start), and ``adam_tuned``, the best Adam we
   found (the problem's parametrisation and flat start like LM, the learning rate and loss
-  of :data:`ADAM_TUNED` chosen by ``bench/fit.py --tune-adam`` on another scene, no
-  iteration cap: a time budget ends it).
+  of :data:`ADAM_TUNED` chosen by ``bench/fit.py --tune-adam`` on another scene, 2000
+  iterations unless a time budget ends it first).
 
 :func:`make_runner` builds the runner of a named solver (:data:`SOLVERS`). A new solver
 family is a new subclass here and an entry in :func:`make_runner`.
@@ -50,7 +50,7 @@ DEFAULTS = {
     "gn": dict(max_steps=150, rtol=1e-5, atol=1e-7),
     "bfgs": dict(max_steps=1000, rtol=1e-6, atol=1e-9),
     "adam": dict(max_steps=200, rtol=0.0, atol=0.0),
-    "adam_tuned": dict(max_steps=100_000, rtol=0.0, atol=0.0),
+    "adam_tuned": dict(max_steps=2000, rtol=0.0, atol=0.0),
     "lm_jax": dict(max_steps=150, rtol=1e-5, atol=1e-7),
 }
 ADAM_LR = 0.8
