@@ -62,7 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     a("--knots", type=int, default=64, metavar="R", help="TF knots to fit")
     a("--max-steps", type=int, metavar="N",
       help="iterations (default: " + ", ".join(f"{k} {v['max_steps']}" for k, v in DEFAULTS.items()) + ")")
-    a("--time-budget", type=float, metavar="S", help="stop after S seconds (default: no limit)")
+    a("--time-budget", type=float, metavar="S",
+      help="stop after S seconds of solver time (compilation and held-out renders not "
+           "counted; default: no limit)")
     a("--seed", type=int, default=0, metavar="N", help="random seed")
     a("--resume", action="store_true",
       help="continue the run in RUN_DIR from its checkpoint.npz (of the same problem)")

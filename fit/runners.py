@@ -13,8 +13,8 @@ checkpoint. Families:
   protocol (its colour parametrisation, :func:`solver_params`; L1 + 0.4 × colour
   smoothness; lr 0.8; 200 iterations; random start), and ``adam_tuned``, the best Adam we
   found (the problem's parametrisation and flat start like LM, the learning rate and loss
-  of :data:`ADAM_TUNED` chosen by ``bench/fit.py --tune-adam`` on another scene, no
-  iteration cap: a time budget ends it).
+  of :data:`ADAM_TUNED` chosen by ``bench/fit.py --tune-adam`` on another scene, 2000
+  iterations unless a time budget ends it first).
 
 :func:`make_runner` builds the runner of a named solver (:data:`SOLVERS`). A new solver
 family is a new subclass here and an entry in :func:`make_runner`.
@@ -50,7 +50,7 @@ DEFAULTS = {
     "gn": dict(max_steps=150, rtol=1e-5, atol=1e-7),
     "bfgs": dict(max_steps=1000, rtol=1e-6, atol=1e-9),
     "adam": dict(max_steps=200, rtol=0.0, atol=0.0),
-    "adam_tuned": dict(max_steps=100_000, rtol=0.0, atol=0.0),
+    "adam_tuned": dict(max_steps=2000, rtol=0.0, atol=0.0),
     "lm_jax": dict(max_steps=150, rtol=1e-5, atol=1e-7),
 }
 ADAM_LR = 0.8
@@ -58,7 +58,7 @@ ADAM_BETAS = (0.9, 0.999)
 ADAM_EPS = 1e-8
 ADAM_SMOOTH = 0.4  # weight of DiffDVR's colour smoothness prior (mean squared first difference)
 #: the tuned Adam's learning rate and loss: the best of ``bench/fit.py --tune-adam`` on
-#: the tooth (``docs/generated/adam_tuning.json``; ``tests/fit/test_adam_tuning.py``
+#: the tooth (``docs/generated/bench/adam_tuning.json``; ``tests/docs/test_bench_tables.py``
 #: checks that they agree)
 ADAM_TUNED = {"lr": 0.1, "loss": "l2"}
 
