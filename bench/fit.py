@@ -87,9 +87,13 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+#: the load average when the script started (``machine()`` reports it with the end's)
+LOAD_AT_START = [round(x, 2) for x in os.getloadavg()]
+
+
 def machine() -> dict:
     return {"cpus": os.cpu_count(), "python": platform.python_version(),
-            "load_average": [round(x, 2) for x in os.getloadavg()]}
+            "load_average": LOAD_AT_START}
 
 
 def emit(result: dict, out: str | None):

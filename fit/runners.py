@@ -60,7 +60,7 @@ ADAM_SMOOTH = 0.4  # weight of DiffDVR's colour smoothness prior (mean squared f
 #: the tuned Adam's learning rate and loss: the best of ``bench/fit.py --tune-adam`` on
 #: the tooth (``docs/generated/bench/adam_tuning.json``; ``tests/docs/test_bench_tables.py``
 #: checks that they agree)
-ADAM_TUNED = {"lr": 0.1, "loss": "l2"}
+ADAM_TUNED = {"lr": 1.0, "loss": "l1"}
 
 
 @dataclass
