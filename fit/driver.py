@@ -31,7 +31,8 @@ knot's one-sigma value (``FitResult.uncertainty``) with the noise given or estim
 Time: ``solve_seconds`` counts everything a solver does after the shared set-up of the
 problem — the LM gain calibration and the evidence's Jacobian replays, every iteration's
 renders, replays and line searches, the final posterior — except JAX compilation,
-reported as ``compile_seconds``, and the held-out evaluation and checkpoint writing of
+reported as ``compile_seconds`` (JAX's and Dr.Jit's; CPU seconds keep Dr.Jit's, which it
+reports as wall-clock time), and the held-out evaluation and checkpoint writing of
 the trace.
 """
 
@@ -302,9 +303,11 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
     runner = build(y0, None if meta0 is None else meta0.get("gain"),
                    extra_models[-1] if extra_models else None)
     # LM gain calibration, the first λ: counted below; compilation apart
-    compile_s = clock.take() + getattr(evaluators.get("ev"), "compile_s", 0.0)
+    # (Dr.Jit reports its compilation in wall-clock time: CPU seconds keep it)
+    jax_compile = getattr(evaluators.get("ev"), "compile_s", 0.0)
+    compile_s = clock.take() + jax_compile
     setup_s = time.perf_counter() - t_setup - compile_s
-    setup_cpu = time.process_time() - c_setup - compile_s
+    setup_cpu = time.process_time() - c_setup - jax_compile
     ho_rend = (DrjitRenderer(problem.volume, problem.heldout, problem.knots, problem.settings)
                if (problem.heldout and trace_heldout) else None)
 
@@ -422,7 +425,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
                     compile_s += runner.compile_s
                     fresh = False
                 dj = clock.take()  # Dr.Jit kernels compiled in this iteration
-                dt, dc, compile_s = dt - dj, dc - dj, compile_s + dj
+                dt, compile_s = dt - dj, compile_s + dj
                 solve_s += dt
                 solve_cpu += dc
                 it += 1
@@ -467,7 +470,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
                     dj = clock.take()
                     compile_s += dj
                     solve_s += time.perf_counter() - t0 - dj
-                    solve_cpu += time.process_time() - c0 - dj
+                    solve_cpu += time.process_time() - c0
                 save(it, "running")
                 if callback is not None:
                     callback(dict(rec, solver=solver, y=y_now, calls=calls()))
@@ -502,7 +505,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
     dj = clock.take()
     compile_s += dj
     solve_s += time.perf_counter() - t0 - dj
-    solve_cpu += time.process_time() - c0 - dj
+    solve_cpu += time.process_time() - c0
     ev_info.update(rounds=round_log + [{"round": rnd, "lam": lam, "robust_scale": scale,
                                         "iterations": it - it_round, "status": status,
                                         "best_loss": best["loss"]}],
