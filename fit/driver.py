@@ -30,7 +30,7 @@ knot's one-sigma value (``FitResult.uncertainty``) with the noise given or estim
 
 Time: ``solve_seconds`` counts everything a solver does after the shared set-up of the
 problem — the LM gain calibration and the evidence's Jacobian replays, every iteration's
-renders, replays and line searches, the final posterior — except JAX compilation,
+renders, replays and line searches, the final posterior — except compilation,
 reported as ``compile_seconds`` (JAX's and Dr.Jit's; CPU seconds keep Dr.Jit's, which it
 reports as wall-clock time), and the held-out evaluation and checkpoint writing of
 the trace.
