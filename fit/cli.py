@@ -42,7 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                                        "from the scene's transfer function, a synthetic study)")
     a("--solver", choices=SOLVERS, default="lm",
       help="lm (Levenberg-Marquardt, default), gn (Gauss-Newton), bfgs, adam (DiffDVR "
-           "baseline), lm_jax (LM on the pure-JAX renderer)")
+           "baseline), adam_tuned (Adam with a tuned learning rate), lm_jax (LM on the "
+           "pure-JAX renderer)")
     a("--init", choices=("flat", "scene"), default="flat",
       help="start: flat (default) or the scene's [transfer] (adam: random normal from --seed)")
     a("--knots", type=int, default=64, metavar="R", help="TF knots to fit (default 64)")

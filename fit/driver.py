@@ -5,8 +5,10 @@ renderer (Jacobian path ``jacobian=``: ``"compressed"`` normal equations, defaul
 ``"full"`` residuals; ``"bridge"`` JVPs, see :mod:`fit.model`); ``"gn"`` — Gauss–Newton,
 same residuals; ``"bfgs"`` — optimistix BFGS with gradients from the replayed adjoint;
 ``"adam"`` — the DiffDVR first-order baseline (Adam, lr 0.8, β = (0.9, 0.999), 200
-iterations, L1 + ``adam_smooth`` × RGB smoothness, random normal start from the seed);
-``"lm_jax"`` — the same LM on the pure-JAX reference renderer. All give the same iterates
+iterations, DiffDVR's colour parametrisation, L1 + ``adam_smooth`` × colour smoothness,
+random normal start from the seed); ``"adam_tuned"`` — Adam with the tuned learning
+rate and loss on the problem's parametrisation (``fit.runners``); ``"lm_jax"`` — the same
+LM on the same compressed normal equations, rendered by the pure-JAX reference. All give the same iterates
 (LM/GN, all Jacobian paths) up to float32 round-off.
 
 Every iteration: loss, held-out PSNR (when the problem has held-out views), a checkpoint
@@ -174,10 +176,10 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
 
     Args:
         problem: the :class:`FitProblem`.
-        solver: one of ``lm``, ``gn``, ``bfgs``, ``adam``, ``lm_jax``.
+        solver: one of ``lm``, ``gn``, ``bfgs``, ``adam``, ``adam_tuned``, ``lm_jax``.
         init: ``"flat"`` (q = q_scale, κ = κ_scale everywhere) or ``"scene"`` (the
-            problem's ``init_tf``). Adam ignores it: its start is random normal
-            pre-activations drawn from ``seed`` (the DiffDVR protocol).
+            problem's ``init_tf``). The DiffDVR Adam (``adam``) ignores it: its start is
+            random normal pre-activations drawn from ``seed``.
         seed: seeds every random choice (Adam's start); the same seed gives the same run
             (up to Dr.Jit's float32 scatter order in the adjoint, which is not
             deterministic).

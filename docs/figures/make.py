@@ -471,8 +471,8 @@ def part_fit(ctx: Context) -> None:
     tfe = m.get("tf_error") or {}
     rows = [
         ("scene", "`scenes/analytic.toml` (32³ blobs, 8 orbit views of 128², 4 held out)"),
-        ("unknowns", f"{m['problem']['unknowns']} ({knots} knots × (q RGB + κ), minus the "
-                     f"unobserved knots {m['unobserved_knots']}, which stay fixed)"),
+        ("unknowns", f"{m['problem']['unknowns']} ({knots} knots × (q RGB + κ); the unobserved "
+                     f"knots {m['unobserved_knots']} are set by the prior)"),
         ("solver", f"{m['solver']}, flat start, {m['iterations']} iterations ({m['status']})"),
         ("renderer calls", ", ".join(f"{k} {v}" for k, v in m["renderer_calls"].items())),
         ("final loss", _fmt(m["final_loss"])),

@@ -9,8 +9,9 @@ The cheaper checks below name the offending file directly: every image reference
 ``docs/*.md`` exists (and stays small), every ``::: name`` names a module or object of
 the source tree, and every page is in the navigation. The Python examples of the quick
 pages (:data:`RUNNABLE`) are run as written, each block in a fresh interpreter, in a
-temporary folder that links ``scenes/`` (so their ``out/…`` files land there); the
-slower tutorials (fit, gradcheck, crosscheck) were run by hand when written.
+temporary folder that links ``scenes/`` (so their ``out/…`` files land there); the fit
+tutorial's printed lines are checked by ``test_tutorial_fit.py``; the gradcheck and
+crosscheck tutorials were run by hand when written.
 
 MkDocs comes with the ``test`` extra (``pip install -e ".[test]"``, what the test set-up
 installs), so the build is never skipped.
