@@ -5,8 +5,10 @@ renderer (Jacobian path ``jacobian=``: ``"compressed"`` normal equations, defaul
 ``"full"`` residuals; ``"bridge"`` JVPs, see :mod:`fit.model`); ``"gn"`` — Gauss–Newton,
 same residuals; ``"bfgs"`` — optimistix BFGS with gradients from the replayed adjoint;
 ``"adam"`` — the DiffDVR first-order baseline (Adam, lr 0.8, β = (0.9, 0.999), 200
-iterations, L1 + ``adam_smooth`` × RGB smoothness, random normal start from the seed);
-``"lm_jax"`` — the same LM on the pure-JAX reference renderer. All give the same iterates
+iterations, DiffDVR's colour parametrisation, L1 + ``adam_smooth`` × colour smoothness,
+random normal start from the seed); ``"adam_tuned"`` — Adam with the tuned learning
+rate and loss on the problem's parametrisation (``fit.runners``); ``"lm_jax"`` — the same
+LM on the same compressed normal equations, rendered by the pure-JAX reference. All give the same iterates
 (LM/GN, all Jacobian paths) up to float32 round-off.
 
 Every iteration: loss, held-out PSNR (when the problem has held-out views), a checkpoint
@@ -30,8 +32,9 @@ knot's one-sigma value (``FitResult.uncertainty``) with the noise given or estim
 
 Time: ``solve_seconds`` counts everything a solver does after the shared set-up of the
 problem — the LM gain calibration and the evidence's Jacobian replays, every iteration's
-renders, replays and line searches, the final posterior — except JAX compilation,
-reported as ``compile_seconds``, and the held-out evaluation and checkpoint writing of
+renders, replays and line searches, the final posterior — except compilation,
+reported as ``compile_seconds`` (JAX's and Dr.Jit's; CPU seconds keep Dr.Jit's, which it
+reports as wall-clock time), and the held-out evaluation and checkpoint writing of
 the trace.
 """
 
@@ -186,10 +189,10 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
 
     Args:
         problem: the :class:`FitProblem`.
-        solver: one of ``lm``, ``gn``, ``bfgs``, ``adam``, ``lm_jax``.
+        solver: one of ``lm``, ``gn``, ``bfgs``, ``adam``, ``adam_tuned``, ``lm_jax``.
         init: ``"flat"`` (q = q_scale, κ = κ_scale everywhere) or ``"scene"`` (the
-            problem's ``init_tf``). Adam ignores it: its start is random normal
-            pre-activations drawn from ``seed`` (the DiffDVR protocol).
+            problem's ``init_tf``). The DiffDVR Adam (``adam``) ignores it: its start is
+            random normal pre-activations drawn from ``seed``.
         seed: seeds every random choice (Adam's start); the same seed gives the same run
             (up to Dr.Jit's float32 scatter order in the adjoint, which is not
             deterministic).
@@ -315,9 +318,11 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
     runner = build(y0, None if meta0 is None else meta0.get("gain"),
                    extra_models[-1] if extra_models else None)
     # LM gain calibration, the first λ: counted below; compilation apart
-    compile_s = clock.take() + getattr(evaluators.get("ev"), "compile_s", 0.0)
+    # (Dr.Jit reports its compilation in wall-clock time: CPU seconds keep it)
+    jax_compile = getattr(evaluators.get("ev"), "compile_s", 0.0)
+    compile_s = clock.take() + jax_compile
     setup_s = time.perf_counter() - t_setup - compile_s
-    setup_cpu = time.process_time() - c_setup - compile_s
+    setup_cpu = time.process_time() - c_setup - jax_compile
     ho_rend = (DrjitRenderer(problem.volume, problem.heldout, problem.knots, problem.settings)
                if (problem.heldout and trace_heldout) else None)
 
@@ -438,7 +443,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
                     compile_s += runner.compile_s
                     fresh = False
                 dj = clock.take()  # Dr.Jit kernels compiled in this iteration
-                dt, dc, compile_s = dt - dj, dc - dj, compile_s + dj
+                dt, compile_s = dt - dj, compile_s + dj
                 solve_s += dt
                 solve_cpu += dc
                 it += 1
@@ -483,7 +488,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
                     dj = clock.take()
                     compile_s += dj
                     solve_s += time.perf_counter() - t0 - dj
-                    solve_cpu += time.process_time() - c0 - dj
+                    solve_cpu += time.process_time() - c0
                 save(it, "running")
                 if callback is not None:
                     callback(dict(rec, solver=solver, y=y_now, calls=calls()))
@@ -518,7 +523,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
     dj = clock.take()
     compile_s += dj
     solve_s += time.perf_counter() - t0 - dj
-    solve_cpu += time.process_time() - c0 - dj
+    solve_cpu += time.process_time() - c0
     ev_info.update(rounds=round_log + [{"round": rnd, "lam": lam, "robust_scale": scale,
                                         "iterations": it - it_round, "status": status,
                                         "best_loss": best["loss"]}],
