@@ -1,7 +1,7 @@
 """``docs/img/bench_speed.png`` (``docs/figures/make.py``, part ``bench``) does not stack
 bars on a log axis.
 
-Method: the figure function is called on the shipped ``docs/generated/bench_render.json``;
+Method: the figure function is called on the shipped ``docs/generated/bench/render.json``;
 on every logarithmic axis each bar must start at the axis (no bar's base is another bar's
 end: a stacked bar on a log axis misstates its top part), and the forward and backward
 times must each have a bar whose length is that time.
@@ -26,7 +26,7 @@ def _make():
 
 
 def test_bench_speed_bars_are_not_stacked_on_a_log_axis():
-    r = json.loads((ROOT / "docs" / "generated" / "bench_render.json").read_text())
+    r = json.loads((ROOT / "docs" / "generated" / "bench" / "render.json").read_text())
     fig = _make().bench_speed_figure(r)
     log_axes = [ax for ax in fig.axes if ax.get_xscale() == "log"]
     assert len(log_axes) == 2
