@@ -9,6 +9,14 @@ Fields are evaluated at the voxel centres in normalized coordinates
 - ``sphere``: ``v(u) = ½ · (1 − tanh((|u| − radius) / softness))``, a ball with a smooth
   edge (v ≈ 1 inside, ≈ 0 outside).
 
+A time series (one volume per step, fitted with one TF: ``fit.problem``):
+
+- ``blob_series``: ``steps`` volumes of moving, growing Gaussian blobs. At time
+  ``t = j/(steps − 1)`` (t = 0 for a single step) row ``[cx, cy, cz, vx, vy, vz, σ, g, a]``
+  is the blob ``a · exp(−|u − c − t·v|² / (2 (σ·(1 + g·t))²))`` (default
+  :data:`DEFAULT_SERIES`: a fixed soft blob and three dense ones that drift and swell):
+  :func:`blob_series`.
+
 :func:`blob_volume` is a single Gaussian blob with s = v; :func:`blob_transfer` and
 :func:`sharp_transfer` are a smooth and a sharp TF for it; :func:`ortho_view` frames a
 volume orthographically.
@@ -22,7 +30,8 @@ from .errors import bad
 from .model import Camera, TransferFunction, Volume, check_knots
 
 __all__ = ["DEFAULT_BLOBS", "ANALYTIC_FIELDS", "analytic_field", "blob_volume",
-           "blob_transfer", "sharp_transfer", "ortho_view"]
+           "blob_transfer", "sharp_transfer", "ortho_view", "DEFAULT_SERIES", "ANALYTIC_SERIES",
+           "blob_series", "analytic_series"]
 
 #: Default ``gaussian_blobs``: rows ``[cx, cy, cz, sigma, amplitude]`` in normalized
 #: coordinates: a large soft blob ("skin and tissue") and three small dense ones ("bone").
@@ -35,6 +44,20 @@ DEFAULT_BLOBS = (
 
 #: the analytic fields and the keyword parameters each takes
 ANALYTIC_FIELDS = {"gaussian_blobs": ("blobs",), "sphere": ("radius", "softness")}
+
+#: Default ``blob_series``: rows ``[cx, cy, cz, vx, vy, vz, sigma, growth, amplitude]``
+#: (normalized coordinates; the centre moves by v over the series, σ grows by the factor
+#: 1 + growth): a fixed soft blob and three dense ones that drift and swell. The sum stays
+#: below 0.85, so ``range = [0, 1]`` holds every step.
+DEFAULT_SERIES = (
+    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.42, 0.0, 0.40),
+    (0.35, 0.30, 0.20, -0.15, -0.45, 0.0, 0.10, 0.6, 0.50),
+    (-0.40, 0.10, -0.25, 0.15, 0.30, 0.25, 0.12, 0.4, 0.45),
+    (0.10, -0.45, 0.10, 0.25, 0.15, -0.20, 0.08, 1.0, 0.50),
+)
+
+#: the analytic series and the keyword parameters each takes (besides ``shape``)
+ANALYTIC_SERIES = {"blob_series": ("steps", "blobs")}
 
 
 def _coords(shape_xyz):
@@ -107,3 +130,35 @@ def ortho_view(volume: Volume, azimuth: float = -70.0, elevation: float = 10.0,
                                               np.sin(e)])
     return Camera(tuple(eye), tuple(c), (0.0, 0.0, 1.0), width=size, height_px=size,
                   projection="orthographic", height=margin * volume.diagonal)
+
+
+def blob_series(steps: int = 4, shape_xyz=(32, 32, 32), blobs=None) -> list[np.ndarray]:
+    """``steps`` float32 fields ``(nz, ny, nx)`` of moving, growing Gaussian blobs (module
+    docstring; ``blobs``: rows ``[cx, cy, cz, vx, vy, vz, σ, growth, amplitude]``, default
+    :data:`DEFAULT_SERIES`), step j at time ``t = j/(steps − 1)``."""
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise bad("blob_series", "steps", steps, "an integer number of time steps >= 1")
+    rows = np.asarray(DEFAULT_SERIES if blobs is None else blobs, dtype=np.float64)
+    if rows.ndim != 2 or rows.shape[1] != 9 or not np.all(np.isfinite(rows)) \
+            or np.any(rows[:, 6] <= 0) or np.any(1 + rows[:, 7] <= 0):
+        raise bad("blob_series", "blobs", blobs,
+                  "rows [cx, cy, cz, vx, vy, vz, sigma > 0, growth > -1, amplitude]")
+    X, Y, Z = _coords(shape_xyz)
+    out = []
+    for j in range(int(steps)):
+        t = j / (steps - 1) if steps > 1 else 0.0
+        v = np.zeros(Z.shape)
+        for cx, cy, cz, vx, vy, vz, sigma, growth, amp in rows:
+            sg = sigma * (1 + growth * t)
+            r2 = (X - cx - t * vx) ** 2 + (Y - cy - t * vy) ** 2 + (Z - cz - t * vz) ** 2
+            v += amp * np.exp(-r2 / (2 * sg * sg))
+        out.append(v.astype(np.float32))
+    return out
+
+
+def analytic_series(kind: str, shape_xyz, *, steps: int = 4, blobs=None) -> list[np.ndarray]:
+    """The analytic series of the module docstring (:data:`ANALYTIC_SERIES`) as a list of
+    float32 ``(nz, ny, nx)`` fields, one per time step."""
+    if kind not in ANALYTIC_SERIES:
+        raise bad("analytic_series", "kind", kind, f"one of {sorted(ANALYTIC_SERIES)}")
+    return blob_series(steps, shape_xyz, blobs)

@@ -28,6 +28,13 @@ of each round. Losses of different rounds are different functions: the best iter
 is the best of the last round. At the end, :func:`fit.evidence.posterior` gives every
 knot's one-sigma value (``FitResult.uncertainty``) with the noise given or estimated.
 
+**Workers.** ``workers=N`` (a local Ray cluster, started and stopped here) or
+``ray_address=ADDR`` (an existing cluster) shard the training views over Ray actors
+(:mod:`fit.distributed`): the solver stays here, each actor renders its views and sends
+back their per-block normal equations (LM/GN) or images and VJPs (BFGS/Adam), summed here
+in a fixed block order, so LM/GN take the same steps as in one process. The checkpoint is
+written here, and a run can be resumed with or without workers.
+
 Time: ``solve_seconds`` counts everything a solver does after the shared set-up of the
 problem — the LM gain calibration and the evidence's Jacobian replays, every iteration's
 renders, replays and line searches, the final posterior — except JAX compilation,
@@ -47,7 +54,6 @@ from pathlib import Path
 import numpy as np
 
 from dvr.errors import bad
-from dvr.jax import DrjitRenderer
 from dvr.model import TransferFunction
 
 from .blas import blas_threads
@@ -55,7 +61,7 @@ from .checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from .evidence import evidence, initial_lambda, posterior
 from .interrupts import is_interrupt, sigint_to_flag
 from .metrics import psnr
-from .model import LM_TAU, DrjitModel
+from .model import LM_TAU, DrjitModel, SeriesRenderer
 from .problem import FitProblem
 from .robust import EFFICIENCY_95, RobustLoss
 from .runners import ADAM_SMOOTH, DEFAULTS, SOLVERS, AdamRunner, make_runner
@@ -122,6 +128,10 @@ def fingerprint(problem: FitProblem, solver: str, init: str, seed: int, jacobian
                    problem.loss, sorted(problem.settings.as_dict().items()), cams)).encode())
     for extra in (problem.weights, problem.noise):
         h.update(b"-" if extra is None else np.ascontiguousarray(extra, np.float64).tobytes())
+    if problem.is_series:  # (a single volume hashes as it always did)
+        for w in problem.volumes[1:]:
+            h.update(np.ascontiguousarray(w.data).tobytes())
+        h.update(repr((problem.view_volumes, problem.heldout_volumes)).encode())
     return h.hexdigest()
 
 
@@ -144,15 +154,38 @@ def _validate(problem, solver, max_steps, rtol, atol, time_budget, init):
         raise bad("fit", "time_budget", time_budget, "seconds > 0 or None")
     if init not in ("flat", "scene"):
         raise bad("fit", "init", init, "'flat' or 'scene'")
+    if solver == "lm_jax" and problem.is_series:
+        raise bad("fit", "solver", solver, "a Dr.Jit solver (lm, gn, bfgs, adam) for a volume "
+                                           "series: lm_jax renders a single volume")
     return out
 
 
-def fit(problem: FitProblem, solver: str = "lm", **options) -> FitResult:
+def fit(problem: FitProblem, solver: str = "lm", *, workers: int | None = None,
+        ray_address: str | None = None, **options) -> FitResult:
     """Fit the problem's transfer function (keyword options: :func:`_fit`). NumPy's
     OpenBLAS runs single-threaded meanwhile (``fit.blas``): beside Dr.Jit's and XLA's
-    thread pools on two cores, its threads made a 257² Cholesky take 170 ms instead of 1."""
+    thread pools on two cores, its threads made a 257² Cholesky take 170 ms instead of 1.
+
+    ``workers``: shard the training views over this many Ray actors (a local cluster is
+    started, unless Ray is running in this process already or ``ray_address`` names a
+    cluster to join; the one started here is stopped at the end); see the module
+    docstring and :mod:`fit.distributed`. Needs the ``ray`` extra."""
     with blas_threads(1):
-        return _fit(problem, solver, **options)
+        if workers is None and ray_address is None:
+            return _fit(problem, solver, **options)
+        if solver not in SOLVERS:
+            raise bad("fit", "solver", solver, f"one of {list(SOLVERS)}")
+        if solver == "lm_jax":
+            raise bad("fit", "solver", solver, "a Dr.Jit solver (lm, gn, bfgs, adam) with workers: "
+                                               "lm_jax renders with JAX in this process")
+        if options.get("evaluator") is not None:
+            raise bad("fit", "evaluator", options["evaluator"], "None with workers or ray_address "
+                                                               "(they make their own)")
+        options.pop("evaluator", None)
+        from .distributed import sharded_evaluator  # Ray is optional: imported only here
+
+        with sharded_evaluator(problem, workers, ray_address) as ev:
+            return _fit(problem, solver, evaluator=ev, **options)
 
 
 def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: int = 0,
@@ -161,7 +194,7 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         resume: bool = False, checkpoint: bool = True, callback=None, progress: bool = True,
         jacobian: str = "compressed", linear_solver=None, trace_heldout: bool = True,
         patience: int | None = None, stall_rtol: float = 1e-3, ftol: float = 1e-12,
-        adam_smooth: float = ADAM_SMOOTH) -> FitResult:
+        adam_smooth: float = ADAM_SMOOTH, evaluator=None) -> FitResult:
     """Fit the problem's transfer function (see the module docstring).
 
     Args:
@@ -192,6 +225,8 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         ftol: they stop ("converged") once the loss L (½·mean squared residual) is below
             this: 1e-12 is an RMS residual of 1.4e-6 of the peak radiance, ~117 dB, beyond
             which exact synthetic targets only lose float32 digits.
+        evaluator: what renders the training rays (None: this process; a
+            ``fit.distributed.RayBlocks``: Ray workers), used by every model of the fit.
     """
     t_wall = time.perf_counter()
     max_steps, rtol, atol = _validate(problem, solver, max_steps, rtol, atol, time_budget, init)
@@ -236,11 +271,11 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         if kind and problem.noise_sigma:
             scale = EFFICIENCY_95[kind] * problem.noise_sigma
         elif kind:  # from the residuals at the start: wide, but outliers far beyond it
-            extra_models.append(_model(problem, z_fixed, 0.0, None))
+            extra_models.append(_model(problem, z_fixed, 0.0, None, evaluator))
             scale = _mad_scale(kind, problem, extra_models[-1], y0)
         lam = 0.0 if solver == "adam" else problem.smoothness
         if solver != "adam" and problem.auto_smoothness:
-            extra_models.append(_model(problem, z_fixed, 0.0, None))
+            extra_models.append(_model(problem, z_fixed, 0.0, None, evaluator))
             blocks0 = extra_models[-1].blocks_at(y0)
             lam = initial_lambda(problem, blocks0)
             if init == "scene":  # a start that may be right already: its own evidence
@@ -253,12 +288,13 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
     def build(y, gain):
         return make_runner(problem, solver, z_fixed, y, rtol=rtol, atol=atol, jacobian=jacobian,
                            linear_solver=linear_solver, gain=gain, adam_smooth=adam_smooth,
-                           lam=lam, robust=robust_of(scale))
+                           lam=lam, robust=robust_of(scale), evaluator=evaluator)
 
     runner = build(y0, None if meta0 is None else meta0.get("gain"))
     setup_s = time.perf_counter() - t_setup  # LM gain calibration, the first λ: counted below
     setup_cpu = time.process_time() - c_setup
-    ho_rend = (DrjitRenderer(problem.volume, problem.heldout, problem.knots, problem.settings)
+    ho_rend = (SeriesRenderer(problem.volumes, problem.heldout, problem.heldout_volumes,
+                              problem.knots, problem.settings)
                if (problem.heldout and trace_heldout) else None)
 
     history: list = []
@@ -307,7 +343,7 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         m = runner.objective.model
         if m is not None and m.mode == "compressed" and m.lam == lam and m.robust == robust_of(scale):
             return m
-        m = _model(problem, z_fixed, lam, robust_of(scale))
+        m = _model(problem, z_fixed, lam, robust_of(scale), evaluator)
         extra_models.append(m)
         return m
 
@@ -468,8 +504,8 @@ def _mad_scale(kind, problem, model, y) -> float:
     return EFFICIENCY_95[kind] * 1.4826 * max(float(np.median(np.abs(r))), 1e-12)
 
 
-def _model(problem, z_fixed, lam, robust) -> DrjitModel:
-    return DrjitModel(problem, z_fixed, "compressed", lam=lam, robust=robust)
+def _model(problem, z_fixed, lam, robust, evaluator=None) -> DrjitModel:
+    return DrjitModel(problem, z_fixed, "compressed", lam=lam, robust=robust, evaluator=evaluator)
 
 
 def _uncertainty(problem, model, y, z, lam):

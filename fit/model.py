@@ -43,8 +43,8 @@ from dvr.jax import CallCounts, DrjitRenderer
 
 from .blas import blas_threads
 
-__all__ = ["DrjitModel", "LocalBlocks", "NormalBlocks", "ray_blocks", "lm_gain", "LM_TAU",
-           "BLOCK_RAYS"]
+__all__ = ["DrjitModel", "LocalBlocks", "NormalBlocks", "SeriesRenderer", "ray_blocks",
+           "lm_gain", "LM_TAU", "BLOCK_RAYS"]
 
 #: LM damping relative to the mean curvature at the start: see :func:`lm_gain`
 LM_TAU = 1e-8
@@ -153,24 +153,46 @@ def ray_blocks(problem, block_rays: int = BLOCK_RAYS, views=None) -> list[np.nda
 
 class LocalBlocks:
     """The ray blocks of a problem's training views (or of ``views`` of them), rendered in
-    this process: the block evaluator of :class:`DrjitModel`. A distributed one
-    (``fit.distributed``) has the same three methods over the same blocks in the same
-    order, so that the sums over blocks come out the same to the bit.
+    this process: the block evaluator of :class:`DrjitModel`. ``blocks``: optionally a
+    range ``(start, stop)`` of those blocks (:func:`ray_blocks` order) to keep — a worker's
+    share. A distributed evaluator (``fit.distributed``) has the same methods over the
+    same blocks in the same order, so that the sums over blocks come out the same to the
+    bit.
 
-    Each block keeps its Dr.Jit renderer (``dvr.jax.DrjitRenderer`` over the block's rays)
-    and its targets and weights (float64 ``(n, 4)``)."""
+    Each block keeps its Dr.Jit renderer (``dvr.jax.DrjitRenderer`` over the block's rays,
+    in the volume of the block's view: a block never spans two views) and its targets and
+    weights (float64 ``(n, 4)``)."""
 
-    def __init__(self, problem, views=None, block_rays: int = BLOCK_RAYS):
+    def __init__(self, problem, views=None, block_rays: int = BLOCK_RAYS, blocks=None):
+        self.problem, self.views = problem, None if views is None else [int(v) for v in views]
+        runs = ray_blocks(problem, block_rays, self.views)
+        if blocks is not None:
+            a, b = (int(x) for x in blocks)
+            if not 0 <= a < b <= len(runs):
+                raise bad("LocalBlocks", "blocks", blocks, f"a range (start, stop) within the "
+                                                          f"{len(runs)} ray blocks")
+            runs = runs[a:b]
+        self.index = np.concatenate(runs) if runs else np.zeros(0, np.int64)
         index = np.nonzero(problem.hit)[0]
         pos = np.full(problem.rays.count, -1)
         pos[index] = np.arange(index.size)
+        starts = np.cumsum([0] + [c.pixels for c in problem.cameras])
+        vols = getattr(problem, "volumes", None) or [problem.volume]
+        vview = getattr(problem, "view_volumes", None) or [0] * len(problem.cameras)
         self.blocks = []
-        for idx in ray_blocks(problem, block_rays, views):
-            r = DrjitRenderer(problem.volume, problem.cameras, problem.knots, problem.settings,
+        for idx in runs:
+            view = int(np.searchsorted(starts, idx[0], side="right")) - 1
+            r = DrjitRenderer(vols[vview[view]], problem.cameras, problem.knots, problem.settings,
                               keep=idx, rays=problem.rays)
             j = pos[idx]
             self.blocks.append((r, problem.res_target[j].astype(np.float64),
                                 problem.res_weight[j].astype(np.float64)))
+        self._renderer = None
+
+    @property
+    def rays(self) -> int:
+        """The number of rays in the blocks."""
+        return sum(r.n for r, _, _ in self.blocks)
 
     def normal_blocks(self, q, k, robust=None) -> list[NormalBlocks]:
         """One :class:`NormalBlocks` per block at knot values ``(q, κ)`` (one primal render
@@ -187,6 +209,99 @@ class LocalBlocks:
         """Every block's ``(img, Jq, Jk)`` (``DrjitRenderer.jacobian``), in block order."""
         with blas_threads(1):
             return [r.jacobian(q, k) for r, _, _ in self.blocks]
+
+    def renderer(self) -> "SeriesRenderer":
+        """The rays of these blocks as one renderer with ``DrjitRenderer``'s interface
+        (``render``, ``render_for_vjp``, ``vjp``, ``jvp_batch``; rays in the blocks' order)
+        for the solvers that take gradients or JVPs of the images (BFGS, Adam, the
+        ``bridge`` Jacobian): :meth:`SeriesRenderer.hits`."""
+        if self._renderer is None:
+            self._renderer = SeriesRenderer.hits(self.problem, keep=self.index)
+        return self._renderer
+
+
+class SeriesRenderer:
+    """``dvr.jax.DrjitRenderer``'s interface (``n``, ``counts``, ``render``,
+    ``render_for_vjp``, ``vjp``, ``jvp_batch``) over views that may see different volumes
+    of a series: one ``DrjitRenderer`` per volume over its views' rays, the outputs put
+    back in ray order and the VJPs summed. With one volume it *is* one ``DrjitRenderer``
+    (the same passes, the same numbers).
+
+    ``volumes``: the series; ``cameras`` and ``view_volume`` (an index into ``volumes`` per
+    camera); ``keep``: optional boolean mask or index array of the cameras' rays (camera
+    order, as ``DrjitRenderer``); ``rays``: the cameras' rays when known (jitter offsets
+    drawn over all cameras)."""
+
+    def __init__(self, volumes, cameras, view_volume, knots: int, settings, keep=None, rays=None):
+        from dvr.model import Rays
+
+        cams = list(cameras)
+        vols = list(volumes)
+        vv = np.asarray(view_volume, np.int64)
+        if vv.shape != (len(cams),) or (vv.size and (vv.min() < 0 or vv.max() >= len(vols))):
+            raise bad("SeriesRenderer", "view_volume", view_volume,
+                      f"{len(cams)} indices in [0, {len(vols)})")
+        used = sorted(set(vv.tolist()))
+        if len(used) <= 1:
+            self.parts = [(None, DrjitRenderer(vols[used[0] if used else 0], cams, knots, settings,
+                                               keep=keep, rays=rays))]
+        else:
+            if rays is None:
+                rays = Rays.from_cameras(cams, vols[0], getattr(settings, "jitter_seed", None))
+            ray_vol = np.repeat(vv, [c.pixels for c in cams])
+            sel = np.arange(rays.count) if keep is None else np.arange(rays.count)[keep]
+            self.parts = []
+            for v in used:
+                mine = np.nonzero(ray_vol[sel] == v)[0]  # positions in the output
+                if mine.size:
+                    self.parts.append((mine, DrjitRenderer(vols[v], cams, knots, settings,
+                                                           keep=sel[mine], rays=rays)))
+        self.n = sum(r.n for _, r in self.parts)
+        self.knots = self.parts[0][1].knots
+        #: passes over all rays: every call reaches every part, so the first part's counts
+        self.counts = self.parts[0][1].counts
+
+    @staticmethod
+    def hits(problem, keep=None) -> "SeriesRenderer":
+        """The hit rays of a problem's training views, or the rays ``keep`` (indices into
+        the problem's rays, in increasing order)."""
+        keep = problem.hit if keep is None else np.asarray(keep)
+        return SeriesRenderer(getattr(problem, "volumes", None) or [problem.volume], problem.cameras,
+                              getattr(problem, "view_volumes", None) or [0] * len(problem.cameras),
+                              problem.knots, problem.settings, keep=keep, rays=problem.rays)
+
+    def _gather(self, fn, width: int = 4, lead=()) -> np.ndarray:
+        if len(self.parts) == 1:
+            return fn(self.parts[0][1])
+        out = np.zeros(lead + (self.n, width), np.float32)
+        for pos, r in self.parts:
+            out[..., pos, :] = fn(r)
+        return out
+
+    def render(self, emission, absorption) -> np.ndarray:
+        """Images (n, 4) for the TF."""
+        return self._gather(lambda r: r.render(emission, absorption))
+
+    def render_for_vjp(self, emission, absorption) -> np.ndarray:
+        """Images (n, 4), keeping each part's AD graph for the :meth:`vjp` that follows."""
+        return self._gather(lambda r: r.render_for_vjp(emission, absorption))
+
+    def vjp(self, emission, absorption, cotangent) -> tuple[np.ndarray, np.ndarray]:
+        """``(∂⟨ct, img⟩/∂q (R, 3), ∂⟨ct, img⟩/∂κ (R,))``, summed over the parts."""
+        if len(self.parts) == 1:
+            return self.parts[0][1].vjp(emission, absorption, cotangent)
+        ct = np.asarray(cotangent, np.float32).reshape(self.n, 4)
+        dq, dk = 0.0, 0.0
+        for pos, r in self.parts:
+            a, b = r.vjp(emission, absorption, ct[pos])
+            dq, dk = dq + a, dk + b
+        return np.asarray(dq, np.float32), np.asarray(dk, np.float32)
+
+    def jvp_batch(self, emission, absorption, t_emission, t_absorption) -> np.ndarray:
+        """Directional derivatives (B, n, 4) for B tangents (``DrjitRenderer.jvp_batch``)."""
+        B = np.asarray(t_absorption).reshape(-1, self.knots).shape[0]
+        return self._gather(lambda r: r.jvp_batch(emission, absorption, t_emission, t_absorption),
+                            lead=(B,))
 
 
 def prior_gram(problem, lam: float, z, params=None) -> np.ndarray:

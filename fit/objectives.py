@@ -11,6 +11,10 @@
 - :func:`adam_loss` — the DiffDVR loss: mean |image residual| + ``smooth`` × mean over
   knots and channels of (q̂_{k+1} − q̂_k)² with q̂ = q/q_scale.
 
+The Dr.Jit ones take an ``evaluator``: what renders the training rays — None (this process,
+:class:`fit.model.LocalBlocks` and :class:`fit.model.SeriesRenderer`) or a distributed one
+(``fit.distributed.RayBlocks``: the views sharded over Ray workers).
+
 Each takes the prior weight ``lam`` (λ of the loss) and an optional robust loss
 (:class:`fit.robust.RobustLoss`, the image residuals ``r`` become ``ψ(r)``) and returns an
 :class:`Objective`: ``fn(y, args) -> (value, None)`` in optimistix's convention, how to turn
@@ -27,9 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from dvr.errors import bad
-from dvr.jax import CallCounts, DrjitRenderer, jax_render_jvp, jax_render_vjp
+from dvr.jax import CallCounts, jax_render_jvp, jax_render_vjp
 
-from .model import DrjitModel
+from .model import DrjitModel, SeriesRenderer
 
 __all__ = ["Objective", "least_squares", "least_squares_jax", "l2_loss", "adam_loss",
            "JACOBIANS"]
@@ -85,9 +89,9 @@ def _image_residual(f, qk, problem, robust):
     return image_res
 
 
-def _hit_renderer(problem) -> DrjitRenderer:
-    return DrjitRenderer(problem.volume, problem.cameras, problem.knots, problem.settings,
-                         keep=problem.hit, rays=problem.rays)
+def _hit_renderer(problem, evaluator=None):
+    """The hit rays of every training view as one renderer (``DrjitRenderer``'s interface)."""
+    return SeriesRenderer.hits(problem) if evaluator is None else evaluator.renderer()
 
 
 def _with_prior(problem, z_fixed, image_res, n_image: int, gain: float, lam: float):
@@ -105,20 +109,21 @@ def _with_prior(problem, z_fixed, image_res, n_image: int, gain: float, lam: flo
 
 def least_squares(problem, z_fixed, jacobian: str = "compressed", gain: float = 1.0,
                   model: DrjitModel | None = None, *, lam: float = 0.0,
-                  robust=None) -> Objective:
+                  robust=None, evaluator=None) -> Objective:
     """LM/GN residuals on Dr.Jit (module docstring); ``model`` reuses a
-    :class:`DrjitModel` of the same mode, prior and robust loss (its cached first Jacobian
-    included)."""
+    :class:`DrjitModel` of the same mode, prior, robust loss and evaluator (its cached
+    first Jacobian included)."""
     if jacobian not in JACOBIANS:
         raise bad("fit", "jacobian", jacobian, "'compressed' (default), 'full' or 'bridge'")
     if jacobian == "bridge":
-        rend = _hit_renderer(problem)
+        rend = _hit_renderer(problem, evaluator)
         qk, _ = _qk(problem, z_fixed)
         image_res = _image_residual(jax_render_jvp(rend), qk, problem, robust)
         fn, size = _with_prior(problem, z_fixed, image_res, problem.res_target.size, gain, lam)
         return _scaled(problem, Objective(fn, size, rend.counts, None, gain=gain), robust)
-    if model is None or model.mode != jacobian or model.lam != lam or model.robust != robust:
-        model = DrjitModel(problem, z_fixed, jacobian, lam=lam, robust=robust)
+    if model is None or model.mode != jacobian or model.lam != lam or model.robust != robust \
+            or (evaluator is not None and model.evaluator is not evaluator):
+        model = DrjitModel(problem, z_fixed, jacobian, lam=lam, robust=robust, evaluator=evaluator)
     prior_lam = 0.0 if jacobian == "compressed" else lam  # compressed: the prior is in G
     fn, size = _with_prior(problem, z_fixed, model.jax_function(), model.out_size, gain, prior_lam)
     return _scaled(problem, Objective(fn, size, model.counts, model, gain=gain), robust)
@@ -154,9 +159,10 @@ def _scaled(problem, obj: Objective, robust=None) -> Objective:
     return obj
 
 
-def l2_loss(problem, z_fixed, scale: float = 1.0, *, lam: float = 0.0, robust=None) -> Objective:
+def l2_loss(problem, z_fixed, scale: float = 1.0, *, lam: float = 0.0, robust=None,
+            evaluator=None) -> Objective:
     """``scale``·L (the problem's loss) through the replayed adjoint."""
-    rend = _hit_renderer(problem)
+    rend = _hit_renderer(problem, evaluator)
     qk, prior = _qk(problem, z_fixed, lam)
     image_res = _image_residual(jax_render_vjp(rend), qk, problem, robust)
     M, offset = problem.n_residuals, problem.miss_loss(robust)
@@ -172,9 +178,9 @@ def l2_loss(problem, z_fixed, scale: float = 1.0, *, lam: float = 0.0, robust=No
     return Objective(loss, None, rend.counts, None, loss_scale=1.0 / scale)
 
 
-def adam_loss(problem, z_fixed, smooth: float) -> Objective:
+def adam_loss(problem, z_fixed, smooth: float, *, evaluator=None) -> Objective:
     """The DiffDVR loss (module docstring) through the replayed adjoint."""
-    rend = _hit_renderer(problem)
+    rend = _hit_renderer(problem, evaluator)
     f = jax_render_vjp(rend)
     qk, _ = _qk(problem, z_fixed)
     tgt, w = jnp.asarray(problem.res_target), jnp.asarray(problem.res_weight)

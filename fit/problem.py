@@ -38,6 +38,14 @@ number, or an array ``(V, H, W)`` or ``(V, H, W, 4)`` for pixel-dependent noise 
 Monte Carlo error), in residual units; None (default) estimates it from the residuals.
 Pixel-dependent noise whitens the residuals: their weights are multiplied by σ̄/σ_i (σ̄
 the geometric mean), so ``noise_sigma`` is σ̄ either way.
+
+**Volume series.** One TF fitted to several volumes (a simulation's time steps, a 4D
+CT): ``volumes`` lists them (``volume`` is the first), ``view_volumes`` gives each training
+view's index into it and ``heldout_volumes`` each held-out view's. The volumes share their
+shape, spacing, origin and value range, so every view's rays and box are common and only
+the s grid a ray samples differs; the residuals, the histograms of sampled values and the
+visibility weights are those of every view in its own volume. :meth:`FitProblem.
+from_scene` builds it from a series scene (``dvr.io.scene``).
 """
 
 from __future__ import annotations
@@ -54,7 +62,8 @@ from dvr.render import render
 from .params import CurvaturePrior, Parametrisation
 from .robust import LOSSES
 from .metrics import tf_error
-from .sampling import HIST_BINS, sample_histogram, visible_histogram
+from .sampling import (HIST_BINS, sample_histogram, series_sample_histogram,
+                       series_visible_histogram, visible_histogram)
 from .synthetic import SyntheticTargets
 from .targets import check_images, fibonacci_views, heldout_cameras, load_targets, peak_radiance
 
@@ -80,6 +89,10 @@ class FitProblem:
         loss: ``"l2"`` (default), ``"huber"`` or ``"cauchy"``.
         weights: optional mask weights ``(V, H, W)`` or ``(V, H, W, 4)``, ≥ 0.
         min_knot_weight: with λ = 0, a knot with less sampled hat weight than this is fixed.
+        volumes: a volume series (``volumes[0]`` is ``volume``), or None: ``[volume]``.
+        view_volumes: per training view, its index into ``volumes`` (None: all 0; required
+            for a series).
+        heldout_volumes: per held-out view, its index into ``volumes`` (as above).
     """
 
     volume: Volume
@@ -97,6 +110,9 @@ class FitProblem:
     weights: np.ndarray | None = None
     min_knot_weight: float = 1.0
     description: str = ""
+    volumes: list | None = None
+    view_volumes: list | None = None
+    heldout_volumes: list | None = None
 
     def __post_init__(self):
         f = "FitProblem"
@@ -105,6 +121,7 @@ class FitProblem:
         cams = list(self.cameras)
         if not cams or not all(isinstance(c, Camera) for c in cams):
             raise bad(f, "cameras", self.cameras, "a non-empty list of dvr.Camera")
+        self._check_series(f, len(cams), len(list(self.heldout)))
         W, H = cams[0].width, cams[0].height_px
         if any((c.width, c.height_px) != (W, H) for c in cams + list(self.heldout)):
             raise bad(f, "cameras", [(c.width, c.height_px) for c in cams],
@@ -143,6 +160,38 @@ class FitProblem:
             if v is not None and not isinstance(v, TransferFunction):
                 raise bad(f, name, v, "a dvr.TransferFunction or None")
         self._prepare()
+
+    def _check_series(self, f, V, K):
+        vols = [self.volume] if self.volumes is None else list(self.volumes)
+        if not vols or not all(isinstance(v, Volume) for v in vols):
+            raise bad(f, "volumes", self.volumes, "None or a non-empty list of dvr.Volume")
+        if vols[0] is not self.volume:
+            raise bad(f, "volume", self.volume, "volumes[0] (the first volume of the series)")
+        v0 = vols[0]
+        for i, v in enumerate(vols[1:], 1):
+            for what, a, b in (("shape", v.data.shape, v0.data.shape), ("spacing", v.spacing, v0.spacing),
+                               ("origin", v.origin, v0.origin), ("value_range", v.value_range, v0.value_range)):
+                if a != b:
+                    raise bad(f, "volumes", f"volume {i} with {what} {a}",
+                              f"volumes sharing one box and value range ({what} {b} as volume 0)")
+        self.volumes = vols
+        for name, n in (("view_volumes", V), ("heldout_volumes", K)):
+            idx = getattr(self, name)
+            if idx is None:
+                if len(vols) > 1 and n:
+                    raise bad(f, name, None, f"{n} indices into volumes (a series of {len(vols)}: "
+                                             "the volume each view sees)")
+                idx = [0] * n
+            idx = list(idx)
+            if len(idx) != n or not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool)
+                                        and 0 <= i < len(vols) for i in idx):
+                raise bad(f, name, getattr(self, name), f"{n} indices in [0, {len(vols)})")
+            setattr(self, name, [int(i) for i in idx])
+
+    @property
+    def is_series(self) -> bool:
+        """Whether the views see more than one volume."""
+        return len(self.volumes) > 1
 
     @staticmethod
     def _check_noise(f, noise, V, H, W):
@@ -186,7 +235,14 @@ class FitProblem:
         self.k_scale = float(-np.log1p(-a_mean) / max(L_mean, 1e-12))
         c_mean = float(np.maximum(emitted[h].mean(), 0.0))
         self.q_scale = float(max(self.k_scale * c_mean / a_mean, 1e-6 * self.k_scale))
-        counts, edges, kw = sample_histogram(vol, self.rays, self.step_length, HIST_BINS, self.knots)
+        #: per ray (all pixels of the training views, camera order): its volume's index
+        self.ray_volume = np.repeat(np.asarray(self.view_volumes, np.int64),
+                                    [c.pixels for c in self.cameras])
+        if self.is_series:
+            counts, edges, kw = series_sample_histogram(self.volumes, self.ray_volume, self.rays,
+                                                        self.step_length, HIST_BINS, self.knots)
+        else:
+            counts, edges, kw = sample_histogram(vol, self.rays, self.step_length, HIST_BINS, self.knots)
         self.hist_counts, self.hist_edges, self.knot_weight = counts, edges, kw
         observed = kw >= self.min_knot_weight
         self.free = observed if self.smoothness == 0 else np.ones(self.knots, dtype=bool)
@@ -244,10 +300,35 @@ class FitProblem:
         return TransferFunction(q, k)
 
     # -- rendering (NumPy level, for evaluation) --------------------------------------
-    def render_views(self, tf: TransferFunction, cameras) -> np.ndarray:
-        if not cameras:
+    def render_views(self, tf: TransferFunction, cameras, volumes=None) -> np.ndarray:
+        """Images ``(V, H, W, 4)`` float32 of ``cameras`` under ``tf``; ``volumes``: each
+        camera's index into :attr:`volumes` (default: the problem's own for
+        ``self.cameras`` and ``self.heldout``; other cameras need it for a series)."""
+        cams = list(cameras)
+        if not cams:
             return np.zeros((0, self.height, self.width, 4), np.float32)
-        return np.stack(render(self.volume, tf, list(cameras), self.settings)).astype(np.float32)
+        if volumes is None:
+            if cameras is self.cameras:
+                volumes = self.view_volumes
+            elif cameras is self.heldout:
+                volumes = self.heldout_volumes
+            elif self.is_series:
+                raise bad("FitProblem.render_views", "volumes", None,
+                          f"{len(cams)} indices into the series' {len(self.volumes)} volumes")
+            else:
+                volumes = [0] * len(cams)
+        vidx = [int(i) for i in volumes]
+        if len(vidx) != len(cams) or not all(0 <= i < len(self.volumes) for i in vidx):
+            raise bad("FitProblem.render_views", "volumes", volumes,
+                      f"{len(cams)} indices in [0, {len(self.volumes)})")
+        if len(set(vidx)) == 1:
+            return np.stack(render(self.volumes[vidx[0]], tf, cams, self.settings)).astype(np.float32)
+        out: list = [None] * len(cams)
+        for v in sorted(set(vidx)):  # each view keeps its jitter offsets among all
+            idx = [i for i, w in enumerate(vidx) if w == v]
+            for i, img in zip(idx, render(self.volumes[v], tf, cams, self.settings, only=idx)):
+                out[i] = img
+        return np.stack(out).astype(np.float32)
 
     def visibility(self, tf: TransferFunction | None = None):
         """``(weights, edges)`` of :func:`fit.sampling.visible_histogram` over the training
@@ -257,7 +338,11 @@ class FitProblem:
             raise bad("FitProblem.visibility", "tf", None, "a TransferFunction (the problem has no truth)")
         if tf is self.true_tf and getattr(self, "_true_vis", None) is not None:
             return self._true_vis
-        out = visible_histogram(self.volume, tf, self.rays, self.settings, HIST_BINS)
+        if self.is_series:
+            out = series_visible_histogram(self.volumes, self.ray_volume, tf, self.rays,
+                                           self.settings, HIST_BINS)
+        else:
+            out = visible_histogram(self.volume, tf, self.rays, self.settings, HIST_BINS)
         if tf is self.true_tf:
             self._true_vis = out
         return out
@@ -284,7 +369,7 @@ class FitProblem:
                 "q_scale": self.q_scale, "kappa_scale": self.k_scale, "peak": self.peak,
                 "path_length": self.path_length, "smoothness": self.smoothness,
                 "noise": self.noise_sigma, "noise_given": self.noise is not None,
-                "loss": self.loss,
+                "loss": self.loss, "volumes": len(self.volumes),
                 "unobserved_knots": np.nonzero(~self.observed)[0].tolist(),
                 "fixed_knots": np.nonzero(~self.free)[0].tolist(),
                 "settings": self.settings.as_dict()}
@@ -310,17 +395,31 @@ class FitProblem:
         f = "FitProblem.from_scene"
         cams = list(scene.cameras)
         scene_cams = cams
+        series = list(getattr(scene, "volumes", None) or [scene.volume])
+        cam_vol = list(getattr(scene, "camera_volumes", None) or [0] * len(cams))[:len(cams)]
         if views not in ("scene", "fibonacci"):
             raise bad(f, "views", views, "'scene' or 'fibonacci'")
         if views == "fibonacci":
             if targets is not None:
                 raise bad(f, "views", views, "'scene' when targets are given (they belong to the scene's cameras)")
-            cams = fibonacci_views(cams, len(cams) if n_views is None else n_views)
+            if len(series) == 1:
+                cams = fibonacci_views(cams, len(cams) if n_views is None else n_views)
+                cam_vol = [0] * len(cams)
+            else:  # n_views per volume (default: as many as it has)
+                new, new_vol = [], []
+                for v in sorted(set(cam_vol)):
+                    mine = [c for c, w in zip(cams, cam_vol) if w == v]
+                    got = fibonacci_views(mine, len(mine) if n_views is None else n_views)
+                    new += got
+                    new_vol += [v] * len(got)
+                cams, cam_vol = new, new_vol
         elif n_views is not None and n_views != len(cams):
             raise bad(f, "n_views", n_views, f"None or the scene's view count {len(cams)} (views='scene')")
         W, H = int(scene.width), int(scene.height)
         common = dict(settings=scene.settings, smoothness=smoothness, knots=knots, noise=noise,
                       loss=loss, description=str(getattr(scene, "path", "") or ""))
+        if len(series) > 1:
+            common["volumes"] = series
         if targets is None:
             if scene.transfer is None:
                 raise bad(f, "targets", None, "a directory of target images (the scene has no "
@@ -329,9 +428,15 @@ class FitProblem:
             if K < 0:
                 raise bad(f, "heldout", heldout, "an integer >= 0")
             ho = heldout_cameras(scene_cams, K, heldout_elevation)
-            imgs = (synthetic or SyntheticTargets()).render(scene, cams + ho)
+            # a series: the held-out views go round the volumes that have training views
+            seen = sorted(set(cam_vol))
+            ho_vol = [seen[j % len(seen)] for j in range(len(ho))]
+            gen = synthetic or SyntheticTargets()
+            imgs = gen.render(scene, cams + ho, None if len(series) == 1 else cam_vol + ho_vol)
             tg = imgs[:len(cams)]
             ht = imgs[len(cams):] if ho else None
+            if len(series) > 1:
+                common.update(view_volumes=cam_vol, heldout_volumes=ho_vol)
             return FitProblem(scene.volume, cams, tg, heldout=ho, heldout_targets=ht,
                               true_tf=scene.transfer, init_tf=scene.transfer, weights=weights,
                               **common)
@@ -344,6 +449,8 @@ class FitProblem:
             raise bad(f, "heldout", heldout, f"an integer 0 <= K < {len(cams)} (views held out of the fit)")
         n = len(cams) - K
         w = None if weights is None else np.asarray(weights)[:n]
+        if len(series) > 1:
+            common.update(view_volumes=cam_vol[:n], heldout_volumes=cam_vol[n:])
         return FitProblem(scene.volume, cams[:n], tg[:n], heldout=cams[n:],
                           heldout_targets=tg[n:] if K else None, true_tf=None,
                           init_tf=scene.transfer, weights=w, **common)

@@ -214,7 +214,7 @@ class AdamRunner(AbstractRunner):
 def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
                 jacobian: str = "compressed", linear_solver=None, gain: float | None = None,
                 adam_smooth: float = ADAM_SMOOTH, lam: float = 0.0,
-                robust=None) -> AbstractRunner:
+                robust=None, evaluator=None) -> AbstractRunner:
     """The runner of ``solver`` (:data:`SOLVERS`) on ``problem`` from the iterate ``y0``,
     with the prior weight ``lam`` and the robust loss ``robust`` (None: least squares;
     the DiffDVR Adam has its own loss and ignores both).
@@ -223,16 +223,23 @@ def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
     a checkpoint recorded, else calibrated here from the first Jacobian, which LM then
     reuses); the linear solver is ``lineax.Normal(lineax.Cholesky())`` (on the M×P systems
     ~10× faster than QR, whose XLA CPU implementation was also 2.4× slower on the tiny
-    compressed system)."""
+    compressed system).
+
+    ``evaluator``: what renders the training rays on Dr.Jit (None: this process; a
+    ``fit.distributed.RayBlocks``: Ray workers), shared by every model built here."""
     if solver not in SOLVERS:
         raise bad("fit", "solver", solver, f"one of {list(SOLVERS)}")
+    if solver == "lm_jax" and evaluator is not None:
+        raise bad("fit", "solver", solver, "a Dr.Jit solver (lm, gn, bfgs, adam) with workers: "
+                                           "lm_jax renders with JAX in this process")
     if solver in ("lm", "gn", "lm_jax"):
         cal = None
         if gain is None:
             if solver == "gn":
                 gain = 1.0  # Gauss–Newton is invariant to the residual scale
             else:
-                cal = DrjitModel(problem, z_fixed, "compressed", lam=lam, robust=robust)
+                cal = DrjitModel(problem, z_fixed, "compressed", lam=lam, robust=robust,
+                                 evaluator=evaluator)
                 cal.mark_evaluated(y0)
                 gain = lm_gain(cal, y0)
         if solver == "lm_jax":
@@ -240,7 +247,7 @@ def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
         else:
             reuse = cal if jacobian == "compressed" else None
             objective = obj.least_squares(problem, z_fixed, jacobian, gain, reuse, lam=lam,
-                                          robust=robust)
+                                          robust=robust, evaluator=evaluator)
         if cal is not None and objective.model is not cal:
             objective.calibration = cal.counts  # replays that only set the gain
         ls = linear_solver if linear_solver is not None else lx.Normal(lx.Cholesky())
@@ -251,6 +258,6 @@ def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
         # optimistix BFGS starts from an identity inverse Hessian, so the loss should have
         # O(1) curvature: minimise M·L (L itself gave 1e-4 steps)
         objective = obj.l2_loss(problem, z_fixed, scale=float(problem.n_residuals), lam=lam,
-                                robust=robust)
+                                robust=robust, evaluator=evaluator)
         return OptxRunner(optx.BFGS(rtol=rtol, atol=atol), objective, y0)
-    return AdamRunner(obj.adam_loss(problem, z_fixed, adam_smooth), y0)
+    return AdamRunner(obj.adam_loss(problem, z_fixed, adam_smooth, evaluator=evaluator), y0)

@@ -10,6 +10,10 @@
   Dr.Jit pass, ``dvr.march.passes.visibility``): samples behind opaque material leave no
   trace in any image, so they carry no weight in the TF-error metric
   (``fit.metrics.tf_error``).
+
+For a volume series (``fit.problem``: every view sees one volume of several that share a
+box), :func:`series_sample_histogram` and :func:`series_visible_histogram` sum the two
+over the views' volumes: each ray is sampled in the volume of its view.
 """
 
 from __future__ import annotations
@@ -18,11 +22,13 @@ import numpy as np
 
 import drjit as dr
 
+from dvr.errors import bad
 from dvr.march import (MarchSettings, VolumeRays, device_grid, device_rays, pack_table, types,
                        visibility)
 from dvr.model import Rays, Volume, sample_trilinear_np
 
-__all__ = ["sample_histogram", "visible_histogram", "HIST_BINS"]
+__all__ = ["sample_histogram", "visible_histogram", "series_sample_histogram",
+           "series_visible_histogram", "HIST_BINS"]
 
 #: bins of the sampled-value histogram over s ∈ [0, 1]
 HIST_BINS = 1024
@@ -80,4 +86,43 @@ def visible_histogram(volume: Volume, tf, rays: Rays, settings, bins: int = HIST
         path = VolumeRays(m, device_grid(volume, m), device_rays(rays, m), st)
         visibility(m, path, table, tf.knots, int(bins), out)
         w = out.numpy().astype(np.float64)
+    return w, np.linspace(0.0, 1.0, int(bins) + 1)
+
+
+def _groups(volumes, ray_volume, rays):
+    """``(volume, its rays)`` per volume of a series that some ray samples."""
+    rv = np.asarray(ray_volume)
+    if rv.shape != (rays.count,):
+        raise bad("series_sample_histogram", "ray_volume", rv, f"{rays.count} volume indices, one per ray")
+    for v in np.unique(rv):
+        yield volumes[int(v)], rays.subset(rv == v, volumes[int(v)])
+
+
+def series_sample_histogram(volumes, ray_volume, rays: Rays, step_length: float,
+                            bins: int = HIST_BINS, knots: int | None = None):
+    """:func:`sample_histogram` of a series: ray i sampled in ``volumes[ray_volume[i]]``
+    (the volumes share one box), the counts and knot weights summed over the volumes. One
+    volume is exactly :func:`sample_histogram`."""
+    if len(volumes) == 1:
+        return sample_histogram(volumes[0], rays, step_length, bins, knots)
+    counts = np.zeros(bins, dtype=np.float64)
+    kw = np.zeros(knots, dtype=np.float64) if knots else None
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    for vol, r in _groups(volumes, ray_volume, rays):
+        c, _, k = sample_histogram(vol, r, step_length, bins, knots)
+        counts += c
+        if kw is not None:
+            kw += k
+    return counts, edges, kw
+
+
+def series_visible_histogram(volumes, ray_volume, tf, rays: Rays, settings,
+                             bins: int = HIST_BINS):
+    """:func:`visible_histogram` of a series (ray i in ``volumes[ray_volume[i]]``), summed
+    over the volumes. One volume is exactly :func:`visible_histogram`."""
+    if len(volumes) == 1:
+        return visible_histogram(volumes[0], tf, rays, settings, bins)
+    w = np.zeros(int(bins), dtype=np.float64)
+    for vol, r in _groups(volumes, ray_volume, rays):
+        w += visible_histogram(vol, tf, r, settings, bins)[0]
     return w, np.linspace(0.0, 1.0, int(bins) + 1)

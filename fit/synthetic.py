@@ -56,29 +56,44 @@ class SyntheticTargets:
             return float(self.step)
         return scene.settings.step / (5.0 if self.renderer == "reference" else 1.0)
 
-    def clean(self, scene, cameras) -> np.ndarray:
-        """The noise-free images ``(V, H, W, 4)`` float32 of ``cameras``."""
+    def clean(self, scene, cameras, volumes=None) -> np.ndarray:
+        """The noise-free images ``(V, H, W, 4)`` float32 of ``cameras``; ``volumes``: per
+        camera, the index of the volume of a series it sees (default: the first volume)."""
         if scene.transfer is None:
             raise bad("SyntheticTargets", "scene.transfer", None,
                       "a scene with a [transfer] table (the truth of the targets)")
+        cams = list(cameras)
+        series = list(getattr(scene, "volumes", None) or [scene.volume])
+        vidx = [0] * len(cams) if volumes is None else [int(i) for i in volumes]
+        if len(vidx) != len(cams) or not all(0 <= i < len(series) for i in vidx):
+            raise bad("SyntheticTargets", "volumes", volumes,
+                      f"{len(cams)} volume indices in [0, {len(series)})")
         step = self.step_for(scene)
         if self.renderer == "dvr":
-            return np.stack(render(scene.volume, scene.transfer, list(cameras),
-                                   scene.settings.with_(step=step))).astype(np.float32)
+            st = scene.settings.with_(step=step)
+            if len(set(vidx)) == 1:
+                return np.stack(render(series[vidx[0]], scene.transfer, cams, st)).astype(np.float32)
+            out: list = [None] * len(cams)
+            for v in sorted(set(vidx)):  # each view keeps its jitter offsets among all
+                idx = [i for i, w in enumerate(vidx) if w == v]
+                for i, img in zip(idx, render(series[v], scene.transfer, cams, st, only=idx)):
+                    out[i] = img
+            return np.stack(out).astype(np.float32)
         import jax
 
         from dvr.verify import reference
 
         bg = scene.settings.background
         with jax.enable_x64(True):
-            imgs = [reference.render(scene.volume, scene.transfer, c, step=step, background=bg,
+            imgs = [reference.render(series[v], scene.transfer, c, step=step, background=bg,
                                      early_termination=scene.settings.early_termination,
-                                     dtype=np.float64) for c in cameras]
+                                     dtype=np.float64) for c, v in zip(cams, vidx)]
         return np.stack(imgs).astype(np.float32)
 
-    def render(self, scene, cameras) -> np.ndarray:
-        """The targets ``(V, H, W, 4)`` float32 of ``cameras``: :meth:`clean` plus noise."""
-        img = self.clean(scene, cameras).astype(np.float64)
+    def render(self, scene, cameras, volumes=None) -> np.ndarray:
+        """The targets ``(V, H, W, 4)`` float32 of ``cameras``: :meth:`clean` plus noise
+        (``volumes`` as there)."""
+        img = self.clean(scene, cameras, volumes).astype(np.float64)
         if self.noise > 0:
             rng = np.random.default_rng(int(self.seed))
             peak = peak_radiance(img)

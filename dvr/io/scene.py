@@ -6,20 +6,30 @@ valid keys). Lengths are world units (the unit of the voxel spacing: millimetres
 shipped CT scans), angles are degrees, vectors are ``[x, y, z]``. Relative paths are
 relative to the directory of the scene file.
 
-``[volume]`` — *required*; exactly one of ``path`` and ``analytic``:
+``[volume]`` — *required*; exactly one of ``path``, ``paths``, ``glob`` and ``analytic``
+(``paths``, ``glob`` and an analytic series make a *volume series*, below):
 
 =================  ===========================================================  ==========
 key                meaning (unit)                                               default
 =================  ===========================================================  ==========
 ``path``           volume file (``.nrrd``/``.nhdr``/``.npy``/``.vol``), read    —
                    with ``Volume.load``; a missing file is ``FileNotFoundError``
+``paths``          a series: a list of volume files, one per time step          —
+``glob``           a series: a file pattern (``"data/series_*.nrrd"``), the     —
+                   matches sorted by name; no match is ``FileNotFoundError``
 ``analytic``       name of a generated field: ``"gaussian_blobs"`` or           —
-                   ``"sphere"`` (formulas below)
+                   ``"sphere"``, or of a series: ``"blob_series"`` (formulas
+                   below)
 ``shape``          analytic only: voxels per axis ``[nx, ny, nz]``              [32, 32, 32]
-``blobs``          ``gaussian_blobs`` only: rows ``[cx, cy, cz, sigma, amp]``   see below
+``steps``          ``blob_series`` only: time steps (integer >= 1)              4
+``blobs``          ``gaussian_blobs``: rows ``[cx, cy, cz, sigma, amp]``;       see below
+                   ``blob_series``: rows ``[cx, cy, cz, vx, vy, vz, sigma,
+                   growth, amp]``
 ``radius``         ``sphere`` only: ball radius (normalized coordinates)        0.6
 ``softness``       ``sphere`` only: edge width (normalized coordinates)         0.08
 ``range``          ``[lo, hi]`` raw values mapped to s = 0 and s = 1            data min..max
+                   (*required* with ``paths`` and ``glob``: one range for the
+                   whole series; an analytic series defaults to its min..max)
 ``spacing``        voxel size ``[sx, sy, sz]`` (world units), overrides file    file, else 1
 ``origin``         low corner of the box ``[ox, oy, oz]`` (world units)         file, else 0
 ``flip``           axes to reverse, a list of ``"x"``, ``"y"``, ``"z"`` (e.g.    []
@@ -27,7 +37,19 @@ key                meaning (unit)                                               
                    180° rotation about y; one axis alone mirrors the volume)
 =================  ===========================================================  ==========
 
-Analytic fields (``gaussian_blobs``, ``sphere``) are defined in :mod:`dvr.analytic`.
+Analytic fields (``gaussian_blobs``, ``sphere``) and the series ``blob_series`` are
+defined in :mod:`dvr.analytic`.
+
+**Volume series.** ``paths``, ``glob`` or ``analytic = "blob_series"`` give several
+volumes (a simulation's time steps, a 4D CT) that one transfer function is fitted to
+(``fit.problem``). Every volume of a series has the same shape, spacing and origin (so
+all views share one box) and the same value range; ``spacing``, ``origin`` and ``flip``
+apply to each. Every view belongs to one volume: a ``[[camera]]`` names it with
+``volume = i`` (default 0), and ``[views]`` generates its views for each volume listed in
+its ``volumes`` key (default ``"all"``: the same views of every volume, volume by volume).
+:attr:`Scene.volume` is the first volume, for everything that expects one;
+:attr:`Scene.volumes` is the series and :attr:`Scene.camera_volumes` each view's index
+into it.
 
 ``[transfer]`` — optional (a scene without one can only be rendered with a transfer
 function given separately); the table of :meth:`TransferFunction.from_dict`: either knot
@@ -59,6 +81,7 @@ key                meaning (unit)                                               
 ``projection``     ``"pinhole"`` or ``"orthographic"``                          pinhole
 ``fov``            pinhole only: vertical field of view (degrees, 0..180)       30
 ``height``         orthographic only: vertical view extent (world units)        box diagonal
+``volume``         the volume of a series this view sees (index from 0)         0
 =================  ===========================================================  ==========
 
 ``[views]`` — optional generated views, appended after the ``[[camera]]`` ones
@@ -77,6 +100,8 @@ key                  meaning (unit)                                             
 ``projection``       ``"pinhole"`` or ``"orthographic"``                        pinhole
 ``fov``              pinhole only: vertical field of view (degrees)             30
 ``height``           orthographic only: vertical view extent (world units)      box diagonal
+``volumes``          a series: ``"all"`` or a list of volume indices; the       "all"
+                     views are generated for each of them, in that order
 ===================  =========================================================  ==========
 
 A scene needs at least one view (``[[camera]]`` or ``[views]``). Top-level keys other
@@ -85,6 +110,7 @@ than these tables and ``description`` (a free-text string) are errors.
 
 from __future__ import annotations
 
+import glob as globmod
 import math
 import os
 from dataclasses import dataclass, field, replace
@@ -92,7 +118,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..analytic import ANALYTIC_FIELDS, analytic_field
+from ..analytic import ANALYTIC_FIELDS, ANALYTIC_SERIES, analytic_field, analytic_series
 from ..errors import bad
 from ..model import Camera, RenderSettings, TransferFunction, Volume, fibonacci_sphere, orbit
 from ..render import render
@@ -102,13 +128,15 @@ from .volumes import load_volume
 __all__ = ["Scene", "load_scene", "read_scene_doc", "scene_from_dict", "save_scene"]
 
 _TOP_KEYS = ("description", "volume", "transfer", "render", "camera", "views")
-_VOLUME_KEYS = ("path", "analytic", "shape", "blobs", "radius", "softness", "range",
-                "spacing", "origin", "flip")
-_ANALYTIC_KEYS = {k: ("shape",) + v for k, v in ANALYTIC_FIELDS.items()}
+_VOLUME_KEYS = ("path", "paths", "glob", "analytic", "shape", "steps", "blobs", "radius",
+                "softness", "range", "spacing", "origin", "flip")
+_SOURCES = ("path", "paths", "glob", "analytic")
+_ANALYTIC_ONLY = ("shape", "steps", "blobs", "radius", "softness")
+_ANALYTIC_KEYS = {k: ("shape",) + v for k, v in {**ANALYTIC_FIELDS, **ANALYTIC_SERIES}.items()}
 _RENDER_KEYS = ("width", "height", "step", "background", "jitter_seed", "early_termination")
-_CAMERA_KEYS = ("eye", "target", "up", "projection", "fov", "height")
+_CAMERA_KEYS = ("eye", "target", "up", "projection", "fov", "height", "volume")
 _VIEWS_KEYS = ("kind", "count", "distance", "distance_world", "target", "elevation",
-               "azimuth", "projection", "fov", "height")
+               "azimuth", "projection", "fov", "height", "volumes")
 
 _F = "scene_from_dict"
 
@@ -121,7 +149,7 @@ class Scene:
     """A loaded scene (see the module docstring for the file format).
 
     Attributes:
-        volume: the scalar volume.
+        volume: the scalar volume (the first of a series).
         transfer: the scene's transfer function, or None when the file has none.
         cameras: the views, explicit ``[[camera]]`` ones first, then the generated ones;
             each has ``width × height`` pixels.
@@ -131,6 +159,10 @@ class Scene:
         path: the scene file, or None for a scene built from a dict.
         doc: the (validated) document the scene was built from.
         base_dir: directory that relative paths in ``doc`` are relative to.
+        volumes: every volume of a series (``[volume]`` first); ``[volume]`` alone when
+            the scene has one.
+        camera_volumes: per camera, the index into ``volumes`` of the volume it sees
+            (all 0 without a series).
     """
 
     volume: Volume
@@ -142,6 +174,25 @@ class Scene:
     path: Path | None = None
     doc: dict = field(default_factory=dict, repr=False)
     base_dir: Path | None = field(default=None, repr=False)
+    volumes: list | None = field(default=None, repr=False)
+    camera_volumes: list | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.volumes is None:
+            self.volumes = [self.volume]
+        if self.camera_volumes is None:
+            self.camera_volumes = [0] * len(self.cameras)
+        self.volumes = list(self.volumes)
+        self.camera_volumes = [int(i) for i in self.camera_volumes]
+
+    @property
+    def is_series(self) -> bool:
+        """Whether the scene has more than one volume."""
+        return len(self.volumes) > 1
+
+    def volume_of(self, index: int) -> Volume:
+        """The volume camera ``index`` sees."""
+        return self.volumes[self.camera_volumes[index]] if self.is_series else self.volume
 
     def _tf(self, func, transfer):
         tf = self.transfer if transfer is None else transfer
@@ -150,12 +201,29 @@ class Scene:
                       "a TransferFunction (this scene has no [transfer] table)")
         return tf
 
-    def render(self, transfer: TransferFunction | None = None, cameras=None) -> list:
+    def render(self, transfer: TransferFunction | None = None, cameras=None, volumes=None) -> list:
         """Render every view (or ``cameras``) with ``transfer`` (default: the scene's).
 
-        Returns a list of float32 ``(H, W, 4)`` RGBA images (``dvr.render``)."""
+        ``volumes``: per camera, the index of the volume of a series it sees (default: the
+        scene's :attr:`camera_volumes` for its own views, volume 0 for ``cameras``).
+        Returns a list of float32 ``(H, W, 4)`` RGBA images (``dvr.render``); with jitter,
+        every view keeps the offsets it has among all of them."""
         cams = self.cameras if cameras is None else list(cameras)
-        return render(self.volume, self._tf("Scene.render", transfer), cams, self.settings)
+        tf = self._tf("Scene.render", transfer)
+        if volumes is None:
+            volumes = self.camera_volumes[:len(cams)] if cameras is None else [0] * len(cams)
+        volumes = [int(i) for i in volumes]
+        if len(volumes) != len(cams) or not all(0 <= i < len(self.volumes) for i in volumes):
+            raise bad("Scene.render", "volumes", volumes,
+                      f"{len(cams)} volume indices in [0, {len(self.volumes)})")
+        if not self.is_series:
+            return render(self.volume, tf, cams, self.settings)
+        out: list = [None] * len(cams)
+        for v in sorted(set(volumes)):
+            idx = [i for i, w in enumerate(volumes) if w == v]
+            for i, img in zip(idx, render(self.volumes[v], tf, cams, self.settings, only=idx)):
+                out[i] = img
+        return out
 
     def render_view(self, index: int, transfer: TransferFunction | None = None) -> np.ndarray:
         """Render view ``index`` alone, exactly as it comes out of :meth:`render` (with
@@ -164,7 +232,8 @@ class Scene:
         n = len(self.cameras)
         if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not -n <= index < n:
             raise bad("Scene.render_view", "index", index, f"a view index in [0, {n})")
-        return render(self.volume, tf, self.cameras, self.settings, only=[int(index) % n])[0]
+        i = int(index) % n
+        return render(self.volume_of(i), tf, self.cameras, self.settings, only=[i])[0]
 
     def to_dict(self, base_dir=None) -> dict:
         """A scene document for this scene with every view as an explicit ``[[camera]]``.
@@ -174,14 +243,20 @@ class Scene:
         (possibly edited) transfer function."""
         src = self.doc.get("volume", {})
         vol: dict = {}
-        if "path" in src:
-            p = Path(src["path"])
+
+        def where(path):
+            p = Path(path)
             if not p.is_absolute() and self.base_dir is not None:
                 p = Path(self.base_dir) / p
             p = p.resolve()
-            vol["path"] = os.path.relpath(p, Path(base_dir).resolve()) if base_dir is not None else str(p)
+            return os.path.relpath(p, Path(base_dir).resolve()) if base_dir is not None else str(p)
+
+        if "path" in src:
+            vol["path"] = where(src["path"])
+        if "paths" in src or "glob" in src:  # a glob is written as the files it matched
+            vol["paths"] = [where(f) for f in _series_files(src, Path(self.base_dir or "."))]
         for k in _VOLUME_KEYS:
-            if k in src and k not in ("path", "range", "spacing", "origin"):
+            if k in src and k not in ("path", "paths", "glob", "range", "spacing", "origin"):
                 vol[k] = src[k]
         vol["range"] = [float(v) for v in self.volume.value_range]
         vol["spacing"] = [float(v) for v in self.volume.spacing]
@@ -201,13 +276,15 @@ class Scene:
             rend["early_termination"] = st.early_termination
         doc["render"] = rend
         cams = []
-        for c in self.cameras:
+        for i, c in enumerate(self.cameras):
             t = {"eye": list(c.eye), "target": list(c.target), "up": list(c.up),
                  "projection": c.projection}
             if c.projection == "pinhole":
                 t["fov"] = float(c.fov)
             else:
                 t["height"] = float(c.height)
+            if self.is_series:
+                t["volume"] = self.camera_volumes[i]
             cams.append(t)
         doc["camera"] = cams
         return doc
@@ -270,23 +347,62 @@ def _vec(where, v, n=3, what="three numbers [x, y, z]", positive=False, nonneg=F
     return tuple(float(x) for x in v)
 
 
-def _volume(t: dict, base_dir: Path) -> Volume:
-    vol = _volume_unflipped(t, base_dir)
+def _volumes(t: dict, base_dir: Path) -> list:
+    """The ``[volume]`` table's volume, or the volumes of a series (module docstring)."""
+    vols = _volumes_unflipped(t, base_dir)
     flip = t.get("flip", [])
     if not (isinstance(flip, list) and all(a in ("x", "y", "z") for a in flip)
             and len(set(flip)) == len(flip)):
         raise bad(_F, "[volume].flip", flip, 'a list of distinct axes among "x", "y", "z"')
     if flip:
         axes = tuple({"x": 2, "y": 1, "z": 0}[a] for a in flip)  # data is [z, y, x]
-        vol = vol.with_data(np.flip(vol.data, axis=axes))
-    return vol
+        vols = [v.with_data(np.flip(v.data, axis=axes)) for v in vols]
+    v0 = vols[0]
+    for i, v in enumerate(vols[1:], 1):
+        for what, a, b in (("shape [nz, ny, nx]", v.data.shape, v0.data.shape),
+                           ("spacing", v.spacing, v0.spacing), ("origin", v.origin, v0.origin),
+                           ("value range", v.value_range, v0.value_range)):
+            if a != b:
+                raise bad(_F, "[volume]", f"volume {i} ({v.name}) with {what} {a}",
+                          f"a series whose volumes share one box: {what} {b} like volume 0 ({v0.name})")
+    return vols
 
 
-def _volume_unflipped(t: dict, base_dir: Path) -> Volume:
+def _series_files(t: dict, base_dir: Path) -> list:
+    """The files of ``paths`` or ``glob`` (absolute, in series order)."""
+    w = "[volume]"
+    if "paths" in t:
+        ps = t["paths"]
+        if not (isinstance(ps, list) and ps and all(isinstance(x, str) and x for x in ps)):
+            raise bad(_F, f"{w}.paths", ps, "a non-empty list of volume file paths")
+        files = []
+        for i, x in enumerate(ps):
+            p = Path(x) if Path(x).is_absolute() else base_dir / x
+            if not p.is_file():
+                raise bad(_F, f"{w}.paths[{i}]", x,
+                          f"an existing volume file (relative paths are relative to the scene "
+                          f"file's folder; this one is {p})", FileNotFoundError)
+            files.append(p)
+        return files
+    pat = t["glob"]
+    if not isinstance(pat, str) or not pat:
+        raise bad(_F, f"{w}.glob", pat, 'a file pattern such as "data/series_*.nrrd"')
+    full = pat if Path(pat).is_absolute() else str(base_dir / pat)
+    files = [Path(f) for f in sorted(globmod.glob(full)) if Path(f).is_file()]
+    if not files:
+        raise bad(_F, f"{w}.glob", pat, f"a pattern that matches volume files (none match {full})",
+                  FileNotFoundError)
+    return files
+
+
+def _volumes_unflipped(t: dict, base_dir: Path) -> list:
     w = "[volume]"
     _check_keys(t, w, _VOLUME_KEYS)
-    if ("path" in t) == ("analytic" in t):
-        raise bad(_F, w, sorted(t), "a [volume] table with exactly one of 'path' and 'analytic'")
+    given = [k for k in _SOURCES if k in t]
+    if len(given) != 1:
+        raise bad(_F, w, sorted(t), "a [volume] table with exactly one of 'path' and 'analytic' "
+                                    "(or, for a series, 'paths' or 'glob')")
+    src = given[0]
     vr = None
     if "range" in t:
         vr = _vec(f"{w}.range", t["range"], 2, "[lo, hi] with hi > lo")
@@ -295,10 +411,11 @@ def _volume_unflipped(t: dict, base_dir: Path) -> Volume:
     sp = _vec(f"{w}.spacing", t["spacing"], what="three positive numbers [sx, sy, sz]",
               positive=True) if "spacing" in t else None
     org = _vec(f"{w}.origin", t["origin"]) if "origin" in t else None
-    if "path" in t:
-        for k in ("shape", "blobs", "radius", "softness"):
+    if src != "analytic":
+        for k in _ANALYTIC_ONLY:
             if k in t:
-                raise bad(_F, f"{w}.{k}", t[k], "no such key with 'path' (only for 'analytic' volumes)")
+                raise bad(_F, f"{w}.{k}", t[k], f"no such key with '{src}' (only for 'analytic' volumes)")
+    if src == "path":
         if not isinstance(t["path"], str) or not t["path"]:
             raise bad(_F, f"{w}.path", t["path"], "a file path string")
         p = Path(t["path"])
@@ -308,11 +425,17 @@ def _volume_unflipped(t: dict, base_dir: Path) -> Volume:
             raise bad(_F, f"{w}.path", t["path"],
                       f"an existing volume file (relative paths are relative to the scene "
                       f"file's folder; this one is {p})", FileNotFoundError)
-        return load_volume(p, value_range=vr, spacing=sp, origin=org)
+        return [load_volume(p, value_range=vr, spacing=sp, origin=org)]
+    if src in ("paths", "glob"):
+        if vr is None:
+            raise bad(_F, f"{w}.range", None, f"[lo, hi]: a series ('{src}') needs one value "
+                                               "range shared by its volumes")
+        return [load_volume(p, value_range=vr, spacing=sp, origin=org)
+                for p in _series_files(t, base_dir)]
     kind = t["analytic"]
     if kind not in _ANALYTIC_KEYS:
         raise bad(_F, f"{w}.analytic", kind, f"one of {sorted(_ANALYTIC_KEYS)}")
-    for k in ("shape", "blobs", "radius", "softness"):
+    for k in _ANALYTIC_ONLY:
         if k in t and k not in _ANALYTIC_KEYS[kind]:
             raise bad(_F, f"{w}.{k}", t[k], f"a key of analytic = {kind!r} among "
                                             f"{sorted(_ANALYTIC_KEYS[kind])}")
@@ -320,25 +443,34 @@ def _volume_unflipped(t: dict, base_dir: Path) -> Volume:
     if not (isinstance(shape, list) and len(shape) == 3 and all(
             isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in shape)):
         raise bad(_F, f"{w}.shape", shape, "three integers >= 1 [nx, ny, nz]")
+    series = kind in ANALYTIC_SERIES
     kw = {}
     if "blobs" in t:
         b = t["blobs"]
+        n, row = (9, "[cx, cy, cz, vx, vy, vz, sigma > 0, growth > -1, amplitude]") if series \
+            else (5, "[cx, cy, cz, sigma > 0, amplitude]")
         if not (isinstance(b, list) and b and all(isinstance(r, list) for r in b)):
-            raise bad(_F, f"{w}.blobs", b, "a non-empty list of rows [cx, cy, cz, sigma, amplitude]")
-        rows = [_vec(f"{w}.blobs[{i}]", r, 5, "a row [cx, cy, cz, sigma > 0, amplitude]")
-                for i, r in enumerate(b)]
+            raise bad(_F, f"{w}.blobs", b, f"a non-empty list of rows {row}")
+        rows = [_vec(f"{w}.blobs[{i}]", r, n, f"a row {row}") for i, r in enumerate(b)]
         for i, r in enumerate(rows):
-            if r[3] <= 0:
-                raise bad(_F, f"{w}.blobs[{i}]", b[i], "a row [cx, cy, cz, sigma > 0, amplitude]")
+            if r[n - 3 if series else 3] <= 0 or (series and r[7] <= -1):
+                raise bad(_F, f"{w}.blobs[{i}]", b[i], f"a row {row}")
         kw["blobs"] = rows
     if "radius" in t:
         kw["radius"] = _number(f"{w}.radius", t["radius"], lo=0, lo_open=True, what="a radius > 0")
     if "softness" in t:
         kw["softness"] = _number(f"{w}.softness", t["softness"], lo=0, lo_open=True,
                                  what="an edge width > 0")
-    data = analytic_field(kind, shape, **kw)
-    return Volume(data, sp if sp is not None else (1.0, 1.0, 1.0),
-                  org if org is not None else (0.0, 0.0, 0.0), vr, name=kind)
+    sp = sp if sp is not None else (1.0, 1.0, 1.0)
+    org = org if org is not None else (0.0, 0.0, 0.0)
+    if not series:
+        return [Volume(analytic_field(kind, shape, **kw), sp, org, vr, name=kind)]
+    steps = _integer(f"{w}.steps", t.get("steps", 4), 1, "an integer number of time steps >= 1")
+    fields = analytic_series(kind, shape, steps=steps, **kw)
+    if vr is None:  # one range for the whole series
+        lo, hi = min(float(f.min()) for f in fields), max(float(f.max()) for f in fields)
+        vr = (lo, hi if hi > lo else lo + 1.0)
+    return [Volume(f, sp, org, vr, name=f"{kind}[{j}]") for j, f in enumerate(fields)]
 
 
 def _projection(t: dict, where: str, volume: Volume) -> dict:
@@ -371,6 +503,27 @@ def _camera(t: dict, where: str, volume: Volume, W: int, H: int) -> Camera:
         return Camera(eye, tgt, up, width=W, height_px=H, **_projection(t, where, volume))
     except ValueError as e:
         raise ValueError(f"{_F}(): {where}: {e}") from None
+
+
+def _camera_volume(t: dict, where: str, n_volumes: int) -> int:
+    return _index(f"{where}.volume", t.get("volume", 0), n_volumes)
+
+
+def _index(where: str, v, n: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < n:
+        raise bad(_F, where, v, f"a volume index in [0, {n}) (the scene has {n} volume"
+                                f"{'s' if n != 1 else ''})")
+    return int(v)
+
+
+def _views_volumes(t: dict, n_volumes: int) -> list:
+    """The volume indices ``[views]`` generates its views for (``volumes``)."""
+    v = t.get("volumes", "all")
+    if v == "all":
+        return list(range(n_volumes))
+    if not (isinstance(v, list) and v and len(set(map(repr, v))) == len(v)):
+        raise bad(_F, "[views].volumes", v, f"'all' or a list of distinct volume indices in [0, {n_volumes})")
+    return [_index(f"[views].volumes[{i}]", x, n_volumes) for i, x in enumerate(v)]
 
 
 def _views(t: dict, volume: Volume, W: int, H: int) -> list:
@@ -413,7 +566,8 @@ def scene_from_dict(doc: dict, base_dir=".") -> Scene:
         raise bad(_F, "scene.description", doc["description"], "a string")
     if "volume" not in doc:
         raise bad(_F, "scene", sorted(doc), "a scene with a [volume] table")
-    volume = _volume(doc["volume"], base)
+    volumes = _volumes(doc["volume"], base)
+    volume = volumes[0]
 
     tf = None
     if "transfer" in doc:
@@ -437,7 +591,7 @@ def scene_from_dict(doc: dict, base_dir=".") -> Scene:
         ert = _number("[render].early_termination", r["early_termination"], lo=0, hi=1,
                       hi_open=True, what="a transmittance threshold in [0, 1)")
 
-    cams = []
+    cams, cam_vol = [], []
     ctabs = doc.get("camera", [])
     if isinstance(ctabs, dict):
         ctabs = [ctabs]
@@ -445,12 +599,16 @@ def scene_from_dict(doc: dict, base_dir=".") -> Scene:
         raise bad(_F, "[[camera]]", ctabs, "an array of camera tables")
     for i, t in enumerate(ctabs):
         cams.append(_camera(t, f"[[camera]][{i}]", volume, W, H))
+        cam_vol.append(_camera_volume(t, f"[[camera]][{i}]", len(volumes)))
     if "views" in doc:
-        cams += _views(doc["views"], volume, W, H)
+        generated = _views(doc["views"], volume, W, H)
+        for v in _views_volumes(doc["views"], len(volumes)):
+            cams += generated
+            cam_vol += [v] * len(generated)
     if not cams:
         raise bad(_F, "scene", sorted(doc), "at least one view: a [[camera]] table or a [views] table")
     settings = RenderSettings(step=step, background=bg, jitter_seed=seed, early_termination=ert)
-    return Scene(volume, tf, cams, W, H, settings, None, doc, base)
+    return Scene(volume, tf, cams, W, H, settings, None, doc, base, volumes, cam_vol)
 
 
 # ---------------------------------------------------------------------------------------
