@@ -12,7 +12,11 @@ Writes ``RUN_DIR/transfer.toml``, ``metrics.json``, ``fit_tf.png``, ``fit_loss.p
 ``views/*.png``, ``fitted/*.exr``, ``report.html`` (``fit.report``, ``fit.html_report``)
 and ``checkpoint.npz`` after every iteration; ``--resume`` continues from it (and rewrites
 the report). Ctrl-C stops after the current iteration (a second one at once), writes the
-best result and exits with status 130. Prints the run folder and then the report page
+best result and exits with status 130. ``--workers N`` shards the training views over N
+Ray worker actors on a local cluster started and stopped by this command (``--ray-address
+ADDR`` joins an existing cluster instead; ``fit.distributed``): the same result as one
+process, and the checkpoint resumes with or without workers. Ray is the optional ``ray``
+extra (``pip install -e .[ray]``). Prints the run folder and then the report page
 ``RUN_DIR/report.html``: the last line of stdout is the report's path.
 """
 
@@ -78,6 +82,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     a("--atol", type=float, help="absolute tolerance of the stopping test")
     a("--jacobian", choices=("compressed", "full", "bridge"), default="compressed",
       help="LM/GN Jacobian path (default compressed; see docs/fitting.md)")
+    a("--workers", type=int, metavar="N",
+      help="shard the training views over N Ray worker actors (a local Ray cluster, started "
+           "and stopped here; needs the ray extra: pip install -e .[ray])")
+    a("--ray-address", metavar="ADDR",
+      help="join the Ray cluster at ADDR (e.g. HOST:6379) instead of starting one; without "
+           "--workers, one worker per CPU (per GPU with DVR_BACKEND=cuda)")
     a("--no-progress", action="store_true", help="no progress bar")
     a("--no-images", action="store_true", help="skip the per-view PNG/EXR images")
     return parser
@@ -123,6 +133,20 @@ def build_problem(args):
                                  synthetic=synthetic)
 
 
+def _check_workers(args, workers) -> None:
+    """``--workers``/``--ray-address`` before any work: a count >= 1, a Dr.Jit solver,
+    Ray installed."""
+    from .distributed import import_ray
+
+    if workers is not None and workers < 1:
+        raise bad(_F, "--workers", workers, "an integer N >= 1 (Ray worker actors)")
+    if args.solver == "lm_jax":
+        raise bad(_F, "--solver", args.solver, "a Dr.Jit solver (lm, gn, bfgs, adam) with --workers "
+                                               "or --ray-address: lm_jax renders with JAX in one process")
+    import_ray(_F, "--workers" if workers is not None else "--ray-address",
+               workers if workers is not None else args.ray_address)
+
+
 def _smoothness(text: str):
     """``--smoothness``: 'auto' or a number >= 0 (argparse type)."""
     if text == "auto":
@@ -144,12 +168,23 @@ def run(args, callback=None) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise bad(_F, "--out", str(out), "a folder (it is a file)")
+    workers, address = getattr(args, "workers", None), getattr(args, "ray_address", None)
+    if workers is not None or address is not None:
+        _check_workers(args, workers)
     problem = build_problem(args)
+    if workers is not None:
+        from .model import BLOCK_RAYS, ray_blocks
+
+        n = len(ray_blocks(problem))
+        if workers > n:
+            raise bad(_F, "--workers", workers, f"at most {n} (the ray blocks of the training views: "
+                                                f"each view's hit rays in blocks of at most {BLOCK_RAYS}; "
+                                                "each worker renders at least one)")
     out.mkdir(parents=True, exist_ok=True)
     result = fit(problem, args.solver, init=args.init, seed=args.seed, max_steps=args.max_steps,
                  time_budget=args.time_budget, rtol=args.rtol, atol=args.atol, run_dir=out,
                  resume=args.resume, callback=callback, progress=not args.no_progress,
-                 jacobian=args.jacobian)
+                 jacobian=args.jacobian, workers=workers, ray_address=address)
     m = write_report(out, result, images=not args.no_images,
                      extra={"scene": str(args.scene), "targets": args.targets,
                             "argv": list(sys.argv), "cli_options": vars(args)})

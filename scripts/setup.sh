@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Idempotent set-up: a libLLVM that Dr.Jit accepts (>= 16), Debian's chromium for the
 # browser tests, a virtual environment in .venv at the repository root, and the project
-# installed into it (editable).
+# installed into it (editable) with the test and ray extras (Ray: dvr fit --workers,
+# dvr sweep --workers, and their tests on a real local cluster).
 # Sourced by scripts/main.sh and scripts/test.sh; safe to run again.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -77,7 +78,7 @@ STAMP=.venv/.dvr-installed
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
     echo "[dvr setup] installing Python packages into .venv (first run takes a few minutes)" >&2
     .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-    .venv/bin/python -m pip install -q -e ".[test]"
+    .venv/bin/python -m pip install -q -e ".[test,ray]"
     touch "$STAMP"
 fi
 # Record the library for the CLI (dvr/__init__.py reads DRJIT_LIBLLVM_PATH).
