@@ -20,6 +20,7 @@ COMMANDS = {
     "crosscheck": ("dvr.cli.crosscheck", "compare with Mitsuba 3 (Monte Carlo) on a scene"),
     "mitsuba-scene": ("dvr.cli.mitsuba_scene", "export a scene as a Mitsuba 3 scene (XML + .vol grids)"),
     "report": ("dvr.cli.report", "rebuild a fit's report.html from its run folder"),
+    "sweep": ("dvr.cli.sweep", "independent fits over a grid of dvr fit options, with a summary table"),
 }
 
 
