@@ -39,6 +39,7 @@ nav:
   - Reference:
       - Scene files: scenes.md
       - Fitting: fitting.md
+      - Scaling out (Ray, series, sweeps): scaling.md
       - Inverse rendering from Python: inverse_rendering.md
       - Python API: api.md
   - Results:
