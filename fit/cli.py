@@ -46,13 +46,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                                        "from the scene's transfer function, a synthetic study)")
     a("--solver", choices=SOLVERS, default="lm",
       help="lm (Levenberg-Marquardt, default), gn (Gauss-Newton), bfgs, adam (DiffDVR "
-           "baseline), lm_jax (LM on the pure-JAX renderer)")
+           "baseline), adam_tuned (Adam with a tuned learning rate), lm_jax (LM on the "
+           "pure-JAX renderer)")
     a("--init", choices=("flat", "scene"), default="flat",
       help="start: flat (default) or the scene's [transfer] (adam: random normal from --seed)")
     a("--knots", type=int, default=64, metavar="R", help="TF knots to fit (default 64)")
     a("--max-steps", type=int, metavar="N",
       help="iterations (default: " + ", ".join(f"{k} {v['max_steps']}" for k, v in DEFAULTS.items()) + ")")
-    a("--time-budget", type=float, metavar="S", help="stop after S seconds")
+    a("--time-budget", type=float, metavar="S",
+      help="stop after S seconds of solver time (compilation and held-out renders not counted)")
     a("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
     a("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.npz")
     a("--smoothness", type=_smoothness, default="auto", metavar="LAMBDA",

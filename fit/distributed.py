@@ -156,6 +156,12 @@ class ShardWorker:
 
             payload = ray.get(ray.get_actor(payload).get.remote())
         self.blocks = LocalBlocks(pickle.loads(payload), block_rays=block_rays, blocks=blocks)
+        self._rend = None
+
+    def _renderer(self):
+        if self._rend is None:  # one for the actor's life: it keeps the graph for the vjp
+            self._rend = self.blocks.renderer()
+        return self._rend
 
     def ready(self) -> dict:
         """``{"pid", "rays", "blocks"}``: this worker's process id, hit rays and blocks."""
@@ -174,16 +180,16 @@ class ShardWorker:
         return self.blocks.jacobians(q, k)
 
     def render(self, q, k):
-        return self.blocks.renderer().render(q, k)
+        return self._renderer().render(q, k)
 
     def render_for_vjp(self, q, k):
-        return self.blocks.renderer().render_for_vjp(q, k)
+        return self._renderer().render_for_vjp(q, k)
 
     def vjp(self, q, k, ct):
-        return self.blocks.renderer().vjp(q, k, ct)
+        return self._renderer().vjp(q, k, ct)
 
     def jvp_batch(self, q, k, tq, tk):
-        return self.blocks.renderer().jvp_batch(q, k, tq, tk)
+        return self._renderer().jvp_batch(q, k, tq, tk)
 
 
 class PayloadStore:

@@ -5,16 +5,18 @@ renderer (Jacobian path ``jacobian=``: ``"compressed"`` normal equations, defaul
 ``"full"`` residuals; ``"bridge"`` JVPs, see :mod:`fit.model`); ``"gn"`` — Gauss–Newton,
 same residuals; ``"bfgs"`` — optimistix BFGS with gradients from the replayed adjoint;
 ``"adam"`` — the DiffDVR first-order baseline (Adam, lr 0.8, β = (0.9, 0.999), 200
-iterations, L1 + ``adam_smooth`` × RGB smoothness, random normal start from the seed);
-``"lm_jax"`` — the same LM on the pure-JAX reference renderer. All give the same iterates
+iterations, DiffDVR's colour parametrisation, L1 + ``adam_smooth`` × colour smoothness,
+random normal start from the seed); ``"adam_tuned"`` — Adam with the tuned learning
+rate and loss on the problem's parametrisation (``fit.runners``); ``"lm_jax"`` — the same
+LM on the same compressed normal equations, rendered by the pure-JAX reference. All give the same iterates
 (LM/GN, all Jacobian paths) up to float32 round-off.
 
 Every iteration: loss, held-out PSNR (when the problem has held-out views), a checkpoint
 (``fit.checkpoint``), the progress bar and an optional ``callback(info)``. Stopping: the
-solver's rtol/atol test, ``max_steps`` (total iterations), ``time_budget`` (seconds of this
-call), stalling (no 0.1 % progress in ``patience`` iterations), ``ftol``, Ctrl-C (first:
-finish the iteration and stop; second: stop at once) or a ``KeyboardInterrupt`` raised by
-the callback — in every case the best iterate is kept.
+solver's rtol/atol test, ``max_steps`` (total iterations), ``time_budget`` (solver
+seconds of this call, as the trace counts them), stalling (no 0.1 % progress in
+``patience`` iterations), ``ftol``, Ctrl-C (first: finish the iteration and stop; second:
+stop at once) or a ``KeyboardInterrupt`` raised by the callback — in every case the best iterate is kept.
 
 **Rounds: λ from the evidence, the robust scale from the residuals.** With
 ``problem.smoothness = "auto"`` the fit runs in rounds: a solve at the current λ until it
@@ -37,8 +39,9 @@ written here, and a run can be resumed with or without workers.
 
 Time: ``solve_seconds`` counts everything a solver does after the shared set-up of the
 problem — the LM gain calibration and the evidence's Jacobian replays, every iteration's
-renders, replays and line searches, the final posterior — except JAX compilation,
-reported as ``compile_seconds``, and the held-out evaluation and checkpoint writing of
+renders, replays and line searches, the final posterior — except compilation,
+reported as ``compile_seconds`` (JAX's and Dr.Jit's; CPU seconds keep Dr.Jit's, which it
+reports as wall-clock time), and the held-out evaluation and checkpoint writing of
 the trace.
 """
 
@@ -54,6 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from dvr.errors import bad
+from dvr.march import CompileClock
 from dvr.model import TransferFunction
 
 from .blas import blas_threads
@@ -61,10 +65,10 @@ from .checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from .evidence import evidence, initial_lambda, posterior
 from .interrupts import is_interrupt, sigint_to_flag
 from .metrics import psnr
-from .model import LM_TAU, DrjitModel, SeriesRenderer
+from .model import LM_TAU, DrjitModel, LocalBlocks, SeriesRenderer
 from .problem import FitProblem
 from .robust import EFFICIENCY_95, RobustLoss
-from .runners import ADAM_SMOOTH, DEFAULTS, SOLVERS, AdamRunner, make_runner
+from .runners import ADAM_SMOOTH, ADAM_TUNED, DEFAULTS, SOLVERS, AdamRunner, make_runner, solver_params
 
 __all__ = ["fit", "FitResult", "fingerprint", "MAX_ROUNDS"]
 
@@ -110,6 +114,8 @@ class FitResult:
     uncertainty: dict | None = None
     #: the rounds: λ, robust scale, iterations, and the final noise estimate
     evidence: dict | None = None
+    #: held-out PSNR (dB) of the best iterate, when the problem has held-out views
+    heldout_psnr: float | None = None
 
 
 def fingerprint(problem: FitProblem, solver: str, init: str, seed: int, jacobian: str) -> str:
@@ -165,19 +171,21 @@ def fit(problem: FitProblem, solver: str = "lm", *, workers: int | None = None,
     """Fit the problem's transfer function (keyword options: :func:`_fit`). NumPy's
     OpenBLAS runs single-threaded meanwhile (``fit.blas``): beside Dr.Jit's and XLA's
     thread pools on two cores, its threads made a 257² Cholesky take 170 ms instead of 1.
+    Dr.Jit's kernel compilation is timed meanwhile (``dvr.march.CompileClock``) and
+    reported with JAX's in ``compile_seconds``, apart from the solver's time.
 
     ``workers``: shard the training views over this many Ray actors (a local cluster is
     started, unless Ray is running in this process already or ``ray_address`` names a
     cluster to join; the one started here is stopped at the end); see the module
     docstring and :mod:`fit.distributed`. Needs the ``ray`` extra."""
-    with blas_threads(1):
+    with blas_threads(1), CompileClock() as clock:
         if workers is None and ray_address is None:
-            return _fit(problem, solver, **options)
+            return _fit(problem, solver, clock, **options)
         if solver not in SOLVERS:
             raise bad("fit", "solver", solver, f"one of {list(SOLVERS)}")
         if solver == "lm_jax":
-            raise bad("fit", "solver", solver, "a Dr.Jit solver (lm, gn, bfgs, adam) with workers: "
-                                               "lm_jax renders with JAX in this process")
+            raise bad("fit", "solver", solver, "a Dr.Jit solver (lm, gn, bfgs, adam, adam_tuned) "
+                                               "with workers: lm_jax renders with JAX in this process")
         if options.get("evaluator") is not None:
             raise bad("fit", "evaluator", options["evaluator"], "None with workers or ray_address "
                                                                "(they make their own)")
@@ -185,29 +193,32 @@ def fit(problem: FitProblem, solver: str = "lm", *, workers: int | None = None,
         from .distributed import sharded_evaluator  # Ray is optional: imported only here
 
         with sharded_evaluator(problem, workers, ray_address) as ev:
-            return _fit(problem, solver, evaluator=ev, **options)
+            return _fit(problem, solver, clock, evaluator=ev, **options)
 
 
-def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: int = 0,
+def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "flat", seed: int = 0,
         max_steps: int | None = None, time_budget: float | None = None,
         rtol: float | None = None, atol: float | None = None, run_dir=None,
         resume: bool = False, checkpoint: bool = True, callback=None, progress: bool = True,
         jacobian: str = "compressed", linear_solver=None, trace_heldout: bool = True,
         patience: int | None = None, stall_rtol: float = 1e-3, ftol: float = 1e-12,
-        adam_smooth: float = ADAM_SMOOTH, evaluator=None) -> FitResult:
+        adam_smooth: float = ADAM_SMOOTH, adam_lr: float | None = None,
+        adam_loss: str | None = None, heldout_every: int = 1,
+        lm_tau: float | None = None, evaluator=None) -> FitResult:
     """Fit the problem's transfer function (see the module docstring).
 
     Args:
         problem: the :class:`FitProblem`.
-        solver: one of ``lm``, ``gn``, ``bfgs``, ``adam``, ``lm_jax``.
+        solver: one of ``lm``, ``gn``, ``bfgs``, ``adam``, ``adam_tuned``, ``lm_jax``.
         init: ``"flat"`` (q = q_scale, κ = κ_scale everywhere) or ``"scene"`` (the
-            problem's ``init_tf``). Adam ignores it: its start is random normal
-            pre-activations drawn from ``seed`` (the DiffDVR protocol).
+            problem's ``init_tf``). The DiffDVR Adam (``adam``) ignores it: its start is
+            random normal pre-activations drawn from ``seed``.
         seed: seeds every random choice (Adam's start); the same seed gives the same run
             (up to Dr.Jit's float32 scatter order in the adjoint, which is not
             deterministic).
         max_steps: total iterations (default per solver: ``fit.runners.DEFAULTS``).
-        time_budget: stop after this many seconds of this call (None: no limit).
+        time_budget: stop after this many solver seconds of this call (the trace's clock:
+            compilation and the held-out renders not counted; None: no limit).
         rtol, atol: optimistix stopping tolerances (Cauchy test on y and the residuals).
         run_dir: where ``checkpoint.npz`` goes (None: no checkpoints).
         resume: continue from ``run_dir/checkpoint.npz`` (exact solver state); refused
@@ -216,7 +227,9 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
             KeyboardInterrupt there stops the fit like Ctrl-C.
         jacobian: ``"compressed"``, ``"full"`` or ``"bridge"`` (LM/GN).
         linear_solver: a lineax solver for LM/GN (default ``Normal(Cholesky())``).
-        trace_heldout: render the held-out views after every iteration (for the trace).
+        trace_heldout: render the held-out views after every iteration (for the trace);
+            ``heldout_every``: only after every n-th one (large views are slow to render).
+            ``FitResult.heldout_psnr`` is always the best iterate's.
         patience, stall_rtol: LM/GN/BFGS/lm_jax also stop ("stalled") when the best loss
             has not dropped by the fraction ``stall_rtol`` (default 0.1 %) within
             ``patience`` iterations (default 10; BFGS 200, its progress comes in bursts):
@@ -225,8 +238,14 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         ftol: they stop ("converged") once the loss L (½·mean squared residual) is below
             this: 1e-12 is an RMS residual of 1.4e-6 of the peak radiance, ~117 dB, beyond
             which exact synthetic targets only lose float32 digits.
+        adam_smooth, adam_lr, adam_loss: the DiffDVR Adam's prior weight and the Adams'
+            learning rate and loss (``l1``/``l2``, tuned Adam only); defaults in
+            ``fit.runners``.
+        lm_tau: LM's initial damping relative to the mean curvature
+            (:func:`fit.model.lm_gain`, default ``fit.model.LM_TAU``).
         evaluator: what renders the training rays (None: this process; a
-            ``fit.distributed.RayBlocks``: Ray workers), used by every model of the fit.
+            ``fit.distributed.RayBlocks``: Ray workers), shared by every model of the fit
+            and by the renderer of BFGS and the Adams.
     """
     t_wall = time.perf_counter()
     max_steps, rtol, atol = _validate(problem, solver, max_steps, rtol, atol, time_budget, init)
@@ -234,17 +253,24 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
     if resume and ck_path is None:
         raise bad("fit", "resume", resume, "False, or True together with run_dir")
     fp = fingerprint(problem, solver, init, seed,
-                     jacobian + (f"/{adam_smooth}" if solver == "adam" else ""))
+                     jacobian + (f"/{adam_smooth}/{adam_lr}/{adam_loss}" if "adam" in solver
+                                 else ""))
     if patience is None:
         patience = 200 if solver == "bfgs" else 10
+    if isinstance(heldout_every, bool) or not isinstance(heldout_every, (int, np.integer)) \
+            or heldout_every < 1:
+        raise bad("fit", "heldout_every", heldout_every, "an integer >= 1")
+    if lm_tau is not None and not (np.isfinite(lm_tau) and lm_tau > 0):
+        raise bad("fit", "lm_tau", lm_tau, "a damping > 0 or None (the default)")
 
-    # -- start point ----------------------------------------------------------------
+    # -- start point (in the pre-activations of the solver's parametrisation) --------
+    par = solver_params(problem, solver)
     if solver == "adam":
         z0 = np.random.default_rng(int(seed)).standard_normal((problem.knots, 4))
     else:
         z0 = problem.start_z(init)
     z_fixed = z0.copy()
-    y0 = problem.params.y_of(z0)
+    y0 = par.y_of(z0)
 
     meta0, arrays0 = None, None
     if resume:
@@ -258,9 +284,31 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         z_fixed = np.asarray(arrays0["z_fixed"], dtype=np.float64)
         y0 = np.asarray(arrays0["y"], dtype=np.float64)
 
+    first_order = "adam" in solver
     t_setup, c_setup = time.perf_counter(), time.process_time()
+    evaluators: dict = {}
+    shared = evaluator  # a given one (Ray workers): also the renderer of the Adams
+
+    def evaluator():
+        """The one block evaluator every compressed model of this fit shares (built on
+        first use): the given one, LM-JAX's JAX reference, else Dr.Jit."""
+        if "ev" not in evaluators:
+            if shared is not None:
+                evaluators["ev"] = shared
+            elif solver == "lm_jax":
+                from .reference_blocks import ReferenceBlocks
+
+                evaluators["ev"] = ReferenceBlocks(problem)
+            else:
+                evaluators["ev"] = LocalBlocks(problem)
+        return evaluators["ev"]
+
+    def _model(lam_, robust_) -> DrjitModel:
+        return DrjitModel(problem, z_fixed, "compressed", lam=lam_, robust=robust_,
+                          evaluator=evaluator())
+
     kind = None if problem.loss == "l2" else problem.loss
-    rounds = solver != "adam" and (problem.auto_smoothness or (kind and problem.noise_sigma is None))
+    rounds = not first_order and (problem.auto_smoothness or (kind and problem.noise_sigma is None))
     extra_models: list = []  # models that only served the evidence or the robust scale
     if meta0 is not None:
         rnd, lam, scale = int(meta0.get("round", 0)), float(meta0["lam"]), meta0.get("robust_scale")
@@ -270,12 +318,12 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         scale = None
         if kind and problem.noise_sigma:
             scale = EFFICIENCY_95[kind] * problem.noise_sigma
-        elif kind:  # from the residuals at the start: wide, but outliers far beyond it
-            extra_models.append(_model(problem, z_fixed, 0.0, None, evaluator))
+        elif kind and not first_order:  # from the residuals at the start: wide, but
+            extra_models.append(_model(0.0, None))  # outliers far beyond it
             scale = _mad_scale(kind, problem, extra_models[-1], y0)
-        lam = 0.0 if solver == "adam" else problem.smoothness
-        if solver != "adam" and problem.auto_smoothness:
-            extra_models.append(_model(problem, z_fixed, 0.0, None, evaluator))
+        lam = 0.0 if first_order else problem.smoothness
+        if not first_order and problem.auto_smoothness:
+            extra_models.append(_model(0.0, None))
             blocks0 = extra_models[-1].blocks_at(y0)
             lam = initial_lambda(problem, blocks0)
             if init == "scene":  # a start that may be right already: its own evidence
@@ -285,14 +333,22 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
     def robust_of(c):
         return None if (kind is None or c is None) else RobustLoss(kind, float(c))
 
-    def build(y, gain):
+    def build(y, gain, previous=None):
         return make_runner(problem, solver, z_fixed, y, rtol=rtol, atol=atol, jacobian=jacobian,
                            linear_solver=linear_solver, gain=gain, adam_smooth=adam_smooth,
-                           lam=lam, robust=robust_of(scale), evaluator=evaluator)
+                           adam_lr=adam_lr, adam_loss=adam_loss, lm_tau=lm_tau, lam=lam,
+                           robust=robust_of(scale),
+                           evaluator=None if (first_order and shared is None) else evaluator(),
+                           blocks_from=previous)
 
-    runner = build(y0, None if meta0 is None else meta0.get("gain"))
-    setup_s = time.perf_counter() - t_setup  # LM gain calibration, the first λ: counted below
-    setup_cpu = time.process_time() - c_setup
+    runner = build(y0, None if meta0 is None else meta0.get("gain"),
+                   extra_models[-1] if extra_models else None)
+    # LM gain calibration, the first λ: counted below; compilation apart
+    # (Dr.Jit reports its compilation in wall-clock time: CPU seconds keep it)
+    jax_compile = getattr(evaluators.get("ev"), "compile_s", 0.0)
+    compile_s = clock.take() + jax_compile
+    setup_s = time.perf_counter() - t_setup - compile_s
+    setup_cpu = time.process_time() - c_setup - jax_compile
     ho_rend = (SeriesRenderer(problem.volumes, problem.heldout, problem.heldout_volumes,
                               problem.knots, problem.settings)
                if (problem.heldout and trace_heldout) else None)
@@ -322,11 +378,7 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
                           "continuing from its current iterate with a fresh solver state")
 
     def calls():
-        if solver == "lm_jax":  # JAX passes: linearize's primal, one JVP, one P-tangent jacfwd
-            n = it - it_round
-            c = {"forward": n, "jvp": n, "jacobian": n}
-        else:
-            c = runner.counts.as_dict()
+        c = runner.counts.as_dict()  # lm_jax: passes of the JAX reference
         out = {k: int(calls0.get(k, 0)) + int(c.get(k, 0)) for k in _COUNT_KEYS}
         cal = runner.objective.calibration
         side = [m.counts for m in extra_models] + ([cal] if cal is not None else [])
@@ -343,7 +395,8 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         m = runner.objective.model
         if m is not None and m.mode == "compressed" and m.lam == lam and m.robust == robust_of(scale):
             return m
-        m = _model(problem, z_fixed, lam, robust_of(scale), evaluator)
+        m = _model(lam, robust_of(scale))
+        m.share_blocks(runner.objective.model)
         extra_models.append(m)
         return m
 
@@ -355,7 +408,7 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
             new_scale = _mad_scale(kind, problem, m, y)
         new_lam = lam
         if problem.auto_smoothness:
-            theta = problem.params.theta(problem.params.z_of_y(y, z_fixed))
+            theta = par.theta(par.z_of_y(y, z_fixed))
             new_lam = evidence(problem, m.blocks_at(y), theta, lam, problem.noise_sigma).lam
         lam_moved = abs(np.log(max(new_lam, 1e-300) / max(lam, 1e-300))) > np.log(LAM_SETTLED)
         scale_moved = new_scale is not None and (scale is None or abs(new_scale / scale - 1) > 0.1)
@@ -368,7 +421,7 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
             return None
         if last_psnr["y"] is not None and np.array_equal(last_psnr["y"], y):
             return last_psnr["v"]
-        q, k = problem.params.qk(problem.params.z_of_y(y, z_fixed))
+        q, k = par.qk(par.z_of_y(y, z_fixed))
         img = ho_rend.render(q, k).reshape(problem.heldout_targets.shape)
         v = psnr(img, problem.heldout_targets)
         last_psnr.update(y=y.copy(), v=v)
@@ -400,23 +453,28 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
         from tqdm import tqdm
         bar = tqdm(total=max_steps, initial=min(it0, max_steps), desc=f"fit {solver}",
                    unit="it", dynamic_ncols=True, file=sys.stderr)
-    t_call = time.perf_counter()
+    s_call = solve_s  # the budget counts this call's solver seconds
+    fresh = True  # the runner's first step compiles it
     try:
         with sigint_to_flag(flag):
             while it < max_steps:
                 t0, c0 = time.perf_counter(), time.process_time()
                 stp = runner.step()
                 dt, dc = time.perf_counter() - t0, time.process_time() - c0
-                if it == it0:
+                if fresh:
                     dt -= runner.compile_s  # report compilation separately
                     dc -= runner.compile_cpu
+                    compile_s += runner.compile_s
+                    fresh = False
+                dj = clock.take()  # Dr.Jit kernels compiled in this iteration
+                dt, compile_s = dt - dj, compile_s + dj
                 solve_s += dt
                 solve_cpu += dc
                 it += 1
                 loss_y, y_now = stp.loss, stp.y
                 if np.isfinite(loss_y) and loss_y < best["loss"]:
                     best = {"loss": float(loss_y), "y": y_now.copy(), "it": it}
-                hp = heldout_psnr(y_now) if trace_heldout else None
+                hp = heldout_psnr(y_now) if (trace_heldout and it % heldout_every == 0) else None
                 rec = {"iteration": it, "seconds": solve_s, "cpu_seconds": solve_cpu,
                        "loss": loss_y, "heldout_psnr": hp, "round": rnd, "lam": lam}
                 history.append(rec)
@@ -446,11 +504,14 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
                         extra_models.clear()
                         lam, scale = nxt
                         rnd, it_round = rnd + 1, it
-                        runner = build(best["y"], runner.gain)
+                        runner = build(best["y"], runner.gain, side_model())
+                        fresh = True
                         best = {"loss": float("inf"), "y": best["y"].copy(), "it": it}
                         stall = {"ref": float("inf"), "it": it}
                         status = "max_steps"
-                    solve_s += time.perf_counter() - t0
+                    dj = clock.take()
+                    compile_s += dj
+                    solve_s += time.perf_counter() - t0 - dj
                     solve_cpu += time.process_time() - c0
                 save(it, "running")
                 if callback is not None:
@@ -460,7 +521,7 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
                 if flag["stop"]:
                     status = "interrupted"
                     break
-                if time_budget is not None and time.perf_counter() - t_call > time_budget:
+                if time_budget is not None and solve_s - s_call > time_budget:
                     status = "time_budget"
                     break
     except BaseException as e:  # noqa: BLE001 - Ctrl-C through JAX shows up wrapped
@@ -472,40 +533,49 @@ def _fit(problem: FitProblem, solver: str = "lm", *, init: str = "flat", seed: i
             bar.close()
     if status != "interrupted" or it > it0:
         save(it, status)
-    z_best = problem.params.z_of_y(best["y"], z_fixed)
+    best_psnr = heldout_psnr(best["y"]) if ho_rend is not None else None  # not timed
+    z_own = par.z_of_y(best["y"], z_fixed)
+    tf_best = TransferFunction(*par.qk(z_own))
+    # the result speaks the problem's parametrisation (DiffDVR's Adam moves another)
+    z_best = z_own if par is problem.params else problem.params.z_of(tf_best.emission,
+                                                                      tf_best.absorption)
+    y_best = problem.params.y_of(z_best)
     t0, c0 = time.perf_counter(), time.process_time()
-    unc, ev_info = _uncertainty(problem, side_model(), best["y"], z_best, lam)
-    solve_s += time.perf_counter() - t0
+    if first_order:
+        z_fixed = z_best
+    unc, ev_info = _uncertainty(problem, side_model(), y_best, z_best, lam)
+    dj = clock.take()
+    compile_s += dj
+    solve_s += time.perf_counter() - t0 - dj
     solve_cpu += time.process_time() - c0
     ev_info.update(rounds=round_log + [{"round": rnd, "lam": lam, "robust_scale": scale,
                                         "iterations": it - it_round, "status": status,
                                         "best_loss": best["loss"]}],
                    lam=lam, robust_scale=scale, smoothness=problem.smoothness, loss=problem.loss)
     return FitResult(
-        solver=solver, problem=problem, z_best=z_best, tf=problem.z_to_tf(z_best),
+        solver=solver, problem=problem, z_best=z_best, tf=tf_best,
         best_loss=best["loss"], best_iteration=best["it"], iterations=it,
         accepted_steps=runner.accepted_steps(), status=status, history=history,
         renderer_calls=calls(), solve_seconds=solve_s, solve_cpu_seconds=solve_cpu,
-        wall_seconds=time.perf_counter() - t_wall, compile_seconds=runner.compile_s,
+        wall_seconds=time.perf_counter() - t_wall, compile_seconds=compile_s,
         seed=int(seed), init=("random_normal" if isinstance(runner, AdamRunner) else init),
         resumed_from=resumed_from,
         options={"max_steps": max_steps, "rtol": rtol, "atol": atol, "time_budget": time_budget,
                  "jacobian": jacobian if solver in ("lm", "gn") else None,
-                 "residual_gain": runner.gain, "lm_tau": LM_TAU,
+                 "residual_gain": runner.gain, "lm_tau": LM_TAU if lm_tau is None else lm_tau,
                  "patience": patience, "stall_rtol": stall_rtol, "ftol": ftol,
                  "setup_seconds": setup_s,
-                 "adam_smooth": adam_smooth if solver == "adam" else None},
-        message=message, uncertainty=unc, evidence=ev_info)
+                 "adam_smooth": adam_smooth if solver == "adam" else None,
+                 "adam_lr": (runner.lr if isinstance(runner, AdamRunner) else None),
+                 "adam_loss": ("l1" if solver == "adam" else (adam_loss or ADAM_TUNED["loss"])
+                               if solver == "adam_tuned" else None)},
+        message=message, uncertainty=unc, evidence=ev_info, heldout_psnr=best_psnr)
 
 
 def _mad_scale(kind, problem, model, y) -> float:
     """The robust loss's scale ``k·1.4826·MAD`` of the image residuals at ``y``."""
     r = model.raw_residuals(y)[problem.res_weight > 0]
     return EFFICIENCY_95[kind] * 1.4826 * max(float(np.median(np.abs(r))), 1e-12)
-
-
-def _model(problem, z_fixed, lam, robust, evaluator=None) -> DrjitModel:
-    return DrjitModel(problem, z_fixed, "compressed", lam=lam, robust=robust, evaluator=evaluator)
 
 
 def _uncertainty(problem, model, y, z, lam):

@@ -187,7 +187,6 @@ class LocalBlocks:
             j = pos[idx]
             self.blocks.append((r, problem.res_target[j].astype(np.float64),
                                 problem.res_weight[j].astype(np.float64)))
-        self._renderer = None
 
     @property
     def rays(self) -> int:
@@ -214,10 +213,9 @@ class LocalBlocks:
         """The rays of these blocks as one renderer with ``DrjitRenderer``'s interface
         (``render``, ``render_for_vjp``, ``vjp``, ``jvp_batch``; rays in the blocks' order)
         for the solvers that take gradients or JVPs of the images (BFGS, Adam, the
-        ``bridge`` Jacobian): :meth:`SeriesRenderer.hits`."""
-        if self._renderer is None:
-            self._renderer = SeriesRenderer.hits(self.problem, keep=self.index)
-        return self._renderer
+        ``bridge`` Jacobian): :meth:`SeriesRenderer.hits` — a new one, with its own pass
+        counts, for each objective."""
+        return SeriesRenderer.hits(self.problem, keep=self.index)
 
 
 class SeriesRenderer:
@@ -389,6 +387,13 @@ class DrjitModel:
         self.counts.forward += 1
         self.counts.jacobian += 1
         return total
+
+    def share_blocks(self, other: "DrjitModel | None") -> None:
+        """Reuse ``other``'s cached :class:`NormalBlocks` (they do not depend on λ) when it
+        renders with the same kind of evaluator and the same robust loss."""
+        if (other is not None and other is not self and other.robust == self.robust
+                and type(other.evaluator) is type(self.evaluator)):
+            self._blocks.update(other._blocks)
 
     def blocks_at(self, y) -> NormalBlocks:
         """:meth:`normal_blocks` at the free pre-activations ``y`` (the last few cached)."""
