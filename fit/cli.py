@@ -138,7 +138,7 @@ def build_problem(args):
 def _check_workers(args, workers) -> None:
     """``--workers``/``--ray-address`` before any work: a count >= 1, a Dr.Jit solver,
     Ray installed."""
-    from .distributed import import_ray
+    from .distributed import import_ray, probe_address
 
     if workers is not None and workers < 1:
         raise bad(_F, "--workers", workers, "an integer N >= 1 (Ray worker actors)")
@@ -147,6 +147,8 @@ def _check_workers(args, workers) -> None:
                                                "or --ray-address: lm_jax renders with JAX in one process")
     import_ray(_F, "--workers" if workers is not None else "--ray-address",
                workers if workers is not None else args.ray_address)
+    if args.ray_address is not None:
+        probe_address(args.ray_address, _F, "--ray-address")
 
 
 def _smoothness(text: str):

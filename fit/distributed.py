@@ -1,4 +1,4 @@
-"""Data-parallel fitting on Ray: the training views sharded over worker actors.
+"""Data-parallel fitting on Ray: the training rays sharded, by ray block, over worker actors.
 
 The loss, the Gauss–Newton matrix JᵀJ and the gradient Jᵀr are sums over rays, so a fit's
 work splits by view. Each worker is a Ray actor — a process with its own Dr.Jit state —
@@ -10,7 +10,7 @@ balanced by ray count: with views of up to 65 536 hit rays, runs of whole views)
 
 - **LM/GN** (:class:`RayBlocks`, the block evaluator of :class:`fit.model.DrjitModel`):
   each actor returns the :class:`fit.model.NormalBlocks` of its ray blocks (each 7R² + 4R
-  float64 numbers, R knots: 229 kB at R = 64); the shards' lists, concatenated in shard
+  float64 numbers, R knots: 231 kB at R = 64); the shards' lists, concatenated in shard
   order, are the blocks of one process in its order (:func:`fit.model.ray_blocks`: view
   by view), and the model sums them in that order. The sums, the steps and the iteration
   count are therefore those of a single-process fit, to the bit.
@@ -22,8 +22,8 @@ balanced by ray count: with views of up to 65 536 hit rays, runs of whole views)
 
 **Faults.** The actors are created with ``max_restarts`` and ``max_task_retries``
 (:data:`MAX_RESTARTS`): when a worker process dies (killed, out of memory, a lost node),
-Ray starts a new one — which rebuilds its state from the payload it was created with —
-and runs the call it was executing again. Every call is a pure function of the knot
+Ray starts a new one — which fetches the payload again from a :class:`PayloadStore` actor
+and rebuilds its blocks — and runs the call it was executing again. Every call is a pure function of the knot
 values, so a retried iteration gives the same numbers and the fit the same result. The
 driver writes the checkpoint after every iteration (``fit.checkpoint``); ``--resume``
 reads it with or without workers.
@@ -63,8 +63,8 @@ from dvr.model import Rays, Volume
 from .model import BLOCK_RAYS, LocalBlocks, ray_blocks
 
 __all__ = ["RayBlocks", "RayRenderer", "ShardWorker", "PayloadStore", "shard_blocks",
-           "problem_payload", "ray_session", "sharded_evaluator", "import_ray", "RAY_INSTALL",
-           "MAX_RESTARTS", "OBJECT_STORE_MB", "START_TIMEOUT"]
+           "problem_payload", "ray_session", "sharded_evaluator", "import_ray", "probe_address",
+           "RAY_INSTALL", "MAX_RESTARTS", "OBJECT_STORE_MB", "START_TIMEOUT"]
 
 #: how to install the optional Ray dependency
 RAY_INSTALL = "pip install -e .[ray]"
@@ -358,6 +358,25 @@ class RayRenderer:
 
 
 # -- the cluster -----------------------------------------------------------------------
+def probe_address(address, func: str = "fit", param: str = "ray_address", timeout: float = 5.0) -> None:
+    """Fail fast on a cluster address where nothing listens (``ray.init`` would retry
+    for minutes): a ``HOST:PORT`` must accept a TCP connection within ``timeout`` s
+    (``ConnectionError`` naming ``func``/``param`` otherwise); ``auto`` and ``ray://``
+    addresses are left to Ray."""
+    import socket
+
+    if not isinstance(address, str) or not address:
+        raise bad(func, param, address, "a Ray cluster address ('HOST:PORT', 'auto' or 'ray://...')")
+    host, sep, port = address.rpartition(":")
+    if address == "auto" or "://" in address or not sep or not port.isdigit():
+        return  # Ray resolves these itself
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout).close()
+    except OSError as e:
+        raise bad(func, param, address, f"the HOST:PORT of a running Ray cluster's head (nothing "
+                                        f"answers there: {e})", ConnectionError) from None
+
+
 @contextmanager
 def ray_session(workers: int | None = None, address: str | None = None, *,
                 object_store_mb: int = OBJECT_STORE_MB):
@@ -370,12 +389,12 @@ def ray_session(workers: int | None = None, address: str | None = None, *,
     if ray.is_initialized():
         yield ray
         return
+    if address is not None:
+        probe_address(address)
     with warnings.catch_warnings():
         # JAX warns about any fork; Ray's is subprocess's fork-exec of its own binaries
         warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
         if address is not None:
-            if not isinstance(address, str) or not address:
-                raise bad("fit", "ray_address", address, "a Ray cluster address ('HOST:PORT' or 'auto')")
             ray.init(address=address, logging_level=logging.WARNING)
         else:
             ray.init(num_cpus=max(os.cpu_count() or 1, int(workers or 1)), include_dashboard=False,

@@ -331,10 +331,12 @@ def run_sweep(p: SweepPlan, workers: int | None = None, address: str | None = No
         for i, (setting, d, argv) in enumerate(p.runs):
             done(i, run_fit(setting, d, argv))
     else:
-        from .distributed import import_ray, ray_session
+        from .distributed import import_ray, probe_address, ray_session
 
         import_ray(_F, "--workers" if workers is not None else "--ray-address",
                    workers if workers is not None else address)
+        if address is not None:
+            probe_address(address, _F, "--ray-address")
         if workers is not None and (isinstance(workers, bool) or workers < 1):
             raise bad(_F, "--workers", workers, "an integer N >= 1 (fits at a time)")
         with ray_session(workers, address) as ray:

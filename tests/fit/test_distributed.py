@@ -76,6 +76,15 @@ def test_workers_without_ray_says_what_to_install(monkeypatch, scene_file, tmp_p
     assert not out.exists()  # refused before any work
 
 
+def test_a_cluster_address_where_nothing_answers_exits_2(scene_file, tmp_path, capsys):
+    t = time.perf_counter()
+    rc = dvr_main(["fit", str(scene_file), "--out", str(tmp_path / "run"), "--ray-address",
+                   "127.0.0.1:1", "--no-progress"])
+    assert rc == 2 and time.perf_counter() - t < 30  # not Ray's minutes of retries
+    err = capsys.readouterr().err
+    assert "--ray-address" in err and "nothing answers" in err and not (tmp_path / "run").exists()
+
+
 def test_bad_worker_counts_exit_2(scene_file, tmp_path, capsys):
     for n, valid in (("0", ">= 1"), ("9", "at most 4")):
         rc = dvr_main(["fit", str(scene_file), "--out", str(tmp_path / n), "--workers", n,
