@@ -49,7 +49,7 @@ __all__ = ["parse_grid", "combinations", "run_name", "grid_keys", "plan", "run_s
 
 _F = "dvr sweep"
 #: options of dvr fit that a sweep sets itself or that make no sense per fit
-_NOT_GRID = ("--out", "--workers", "--ray-address", "--resume")
+_NOT_GRID = ("--out", "--workers", "--ray-address", "--resume", "--overwrite")
 #: the summary's columns after the grid's own
 SUMMARY_COLUMNS = ("run", "status", "iterations", "final_loss", "train_psnr", "heldout_psnr",
                    "tf_error_kappa", "tf_error_q", "solve_seconds", "error")
@@ -144,8 +144,9 @@ def plan(scene, grid_items, out, fit_args=()) -> SweepPlan:
     opts = {a.split("=", 1)[0] for a in fit_args if a.startswith("--")}
     for o in opts:
         if o in _NOT_GRID:
-            raise bad(_F, "fit options", o, "dvr fit options other than --out, --resume, --workers, "
-                                            "--ray-address (the sweep sets those)")
+            raise bad(_F, "fit options", o, "dvr fit options other than --out, --resume, "
+                                            "--overwrite, --workers, --ray-address (the sweep "
+                                            "sets those)")
         if o[2:] in grid:
             raise bad(_F, "fit options", o, f"an option the grid does not vary ({o[2:]} is a grid key)")
     d = Path(out)
@@ -214,8 +215,8 @@ def _row(setting: dict, run_dir: Path, m, error: str = "") -> dict:
 
 def run_fit(setting: dict, run_dir, argv: list, threads: int | None = None) -> dict:
     """One fit of a sweep (in this process: a Ray task or the sequential loop): reuse a
-    finished run in ``run_dir``, resume an interrupted one from its checkpoint, else run
-    ``dvr fit argv`` (``fit.cli.run``; its ``metrics.json`` records the ``dvr fit`` command).
+    finished run in ``run_dir``, resume an interrupted one from its checkpoint, start
+    again one that left no checkpoint (``--overwrite``), else run ``dvr fit argv`` (``fit.cli.run``; its ``metrics.json`` records the ``dvr fit`` command).
     Returns the summary row; a fit that fails on bad input gives a row with its error."""
     from .checkpoint import CHECKPOINT_NAME
     from .cli import run
@@ -227,6 +228,10 @@ def run_fit(setting: dict, run_dir, argv: list, threads: int | None = None) -> d
     args_v = list(argv) + ["--no-progress"]
     if (d / CHECKPOINT_NAME).is_file():
         args_v.append("--resume")
+    elif d.is_dir() and any(d.iterdir()):
+        # a fit that stopped before its first checkpoint: nothing of it to keep (dvr fit
+        # removes only the files it writes)
+        args_v.append("--overwrite")
     if threads:
         import dvr._llvm  # noqa: F401  (before drjit: it points Dr.Jit at libLLVM)
 

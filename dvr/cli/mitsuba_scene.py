@@ -7,7 +7,7 @@ import argparse
 
 from ..io import load_scene
 from ..errors import bad
-from .args import nonnegative, positive
+from .args import nonnegative, positive, writable_dir
 
 _F = "dvr mitsuba-scene"
 
@@ -32,6 +32,7 @@ def run(args) -> int:
     positive(_F, "--spp", args.spp, int)
     positive(_F, "--upsample", args.upsample, int)
     nonnegative(_F, "--albedo", args.albedo)
+    writable_dir(_F, "--out", args.out)
     bg = args.background
     if bg is not None:
         if len(bg) not in (1, 3):
