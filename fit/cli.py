@@ -11,7 +11,11 @@ out of the fit for validation.
 Writes ``RUN_DIR/transfer.toml``, ``metrics.json``, ``fit_tf.png``, ``fit_loss.png``,
 ``views/*.png``, ``fitted/*.exr``, ``report.html`` (``fit.report``, ``fit.html_report``)
 and ``checkpoint.npz`` after every iteration; ``--resume`` continues from it (and rewrites
-the report).
+the report). ``--workers N`` shards the training rays over N Ray worker actors on a local
+cluster started and stopped by this command (``--ray-address ADDR`` joins an existing
+cluster instead; ``fit.distributed``): the same result as one process, and the
+checkpoint resumes with or without workers. Ray is the optional ``ray`` extra
+(``pip install -e .[ray]``).
 
 The run folder (``fit.rundir``): a folder that holds anything is refused unless
 ``--resume`` (continue the run in it; the checkpoint must be of the same problem) or
@@ -107,6 +111,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     a("--max-steps-per-ray", type=int, metavar="N",
       help="refuse a step so small that a ray takes more than N steps (default: the "
            "scene's, 1000000)")
+    a("--workers", type=int, metavar="N",
+      help="shard the training rays over N Ray worker actors (a local Ray cluster, started "
+           "and stopped here; needs the ray extra: pip install -e .[ray])")
+    a("--ray-address", metavar="ADDR",
+      help="join the Ray cluster at ADDR (e.g. HOST:6379) instead of starting one; without "
+           "--workers, one worker per CPU (per GPU with DVR_BACKEND=cuda)")
     a("--no-progress", action="store_true", help="no progress bar")
     a("--no-images", action="store_true", help="skip the per-view PNG/EXR images")
     return parser
@@ -178,6 +188,22 @@ def build_problem(args):
                                  synthetic=synthetic)
 
 
+def _check_workers(args, workers) -> None:
+    """``--workers``/``--ray-address`` before any work: a count >= 1, a Dr.Jit solver,
+    Ray installed."""
+    from .distributed import import_ray, probe_address
+
+    if workers is not None and workers < 1:
+        raise bad(_F, "--workers", workers, "an integer N >= 1 (Ray worker actors)")
+    if args.solver == "lm_jax":
+        raise bad(_F, "--solver", args.solver, "a Dr.Jit solver (lm, gn, bfgs, adam) with --workers "
+                                               "or --ray-address: lm_jax renders with JAX in one process")
+    import_ray(_F, "--workers" if workers is not None else "--ray-address",
+               workers if workers is not None else args.ray_address)
+    if args.ray_address is not None:
+        probe_address(args.ray_address, _F, "--ray-address")
+
+
 def _smoothness(text: str):
     """``--smoothness``: 'auto' or a number >= 0 (argparse type)."""
     if text == "auto":
@@ -210,6 +236,9 @@ def run(args, callback=None) -> int:
     from .rundir import FIT_OWNED, FIT_REPORT, claim, clear, publish, staging
 
     check_arguments(args)
+    workers, address = getattr(args, "workers", None), getattr(args, "ray_address", None)
+    if workers is not None or address is not None:
+        _check_workers(args, workers)
     out = claim(_F, "--out", args.out, FIT_OWNED, overwrite=args.overwrite,
                 resume=args.resume, resume_file=CHECKPOINT_NAME)
     if args.overwrite and _targets_inside(args, out):
@@ -217,6 +246,14 @@ def run(args, callback=None) -> int:
                                            f"{args.targets!r} lies in (it would be removed)")
     with sigint_policy() as sig:
         problem = build_problem(args)
+        if workers is not None:
+            from .model import BLOCK_RAYS, ray_blocks
+
+            n = len(ray_blocks(problem))
+            if workers > n:
+                raise bad(_F, "--workers", workers, f"at most {n} (the ray blocks of the training "
+                                                    f"views: each view's hit rays in blocks of at "
+                                                    f"most {BLOCK_RAYS}; each worker renders one at least)")
         if args.overwrite:
             clear(out, FIT_OWNED)
         created = not out.exists()
@@ -226,7 +263,7 @@ def run(args, callback=None) -> int:
                          max_steps=args.max_steps, time_budget=args.time_budget,
                          rtol=args.rtol, atol=args.atol, run_dir=out, resume=args.resume,
                          callback=callback, progress=not args.no_progress,
-                         jacobian=args.jacobian)
+                         jacobian=args.jacobian, workers=workers, ray_address=address)
         except BaseException:
             if created and not any(out.iterdir()):
                 out.rmdir()  # interrupted or failed before the first checkpoint

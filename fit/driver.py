@@ -30,6 +30,13 @@ of each round. Losses of different rounds are different functions: the best iter
 is the best of the last round. At the end, :func:`fit.evidence.posterior` gives every
 knot's one-sigma value (``FitResult.uncertainty``) with the noise given or estimated.
 
+**Workers.** ``workers=N`` (a local Ray cluster, started and stopped here) or
+``ray_address=ADDR`` (an existing cluster) shard the training views over Ray actors
+(:mod:`fit.distributed`): the solver stays here, each actor renders its views and sends
+back their per-block normal equations (LM/GN) or images and VJPs (BFGS/Adam), summed here
+in a fixed block order, so LM/GN take the same steps as in one process. The checkpoint is
+written here, and a run can be resumed with or without workers.
+
 Time: ``solve_seconds`` counts everything a solver does after the shared set-up of the
 problem — the LM gain calibration and the evidence's Jacobian replays, every iteration's
 renders, replays and line searches, the final posterior — except compilation,
@@ -50,7 +57,6 @@ from pathlib import Path
 import numpy as np
 
 from dvr.errors import bad
-from dvr.jax import DrjitRenderer
 from dvr.march import CompileClock
 from dvr.model import TransferFunction
 
@@ -59,7 +65,7 @@ from .checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from .evidence import evidence, initial_lambda, posterior
 from .interrupts import is_interrupt, sigint_to_flag
 from .metrics import psnr
-from .model import LM_TAU, DrjitModel, LocalBlocks
+from .model import LM_TAU, DrjitModel, LocalBlocks, SeriesRenderer
 from .problem import FitProblem
 from .robust import EFFICIENCY_95, RobustLoss
 from .runners import ADAM_SMOOTH, ADAM_TUNED, DEFAULTS, SOLVERS, AdamRunner, make_runner, solver_params
@@ -128,6 +134,10 @@ def fingerprint(problem: FitProblem, solver: str, init: str, seed: int, jacobian
                    problem.loss, sorted(problem.settings.as_dict().items()), cams)).encode())
     for extra in (problem.weights, problem.noise):
         h.update(b"-" if extra is None else np.ascontiguousarray(extra, np.float64).tobytes())
+    if problem.is_series:  # (a single volume hashes as it always did)
+        for w in problem.volumes[1:]:
+            h.update(np.ascontiguousarray(w.data).tobytes())
+        h.update(repr((problem.view_volumes, problem.heldout_volumes)).encode())
     return h.hexdigest()
 
 
@@ -163,17 +173,40 @@ def _validate(problem, solver, max_steps, rtol, atol, time_budget, init):
         raise bad("fit", "time_budget", time_budget, "seconds > 0 or None")
     if init not in ("flat", "scene"):
         raise bad("fit", "init", init, "'flat' or 'scene'")
+    if solver == "lm_jax" and problem.is_series:
+        raise bad("fit", "solver", solver, "a Dr.Jit solver (lm, gn, bfgs, adam) for a volume "
+                                           "series: lm_jax renders a single volume")
     return out
 
 
-def fit(problem: FitProblem, solver: str = "lm", **options) -> FitResult:
+def fit(problem: FitProblem, solver: str = "lm", *, workers: int | None = None,
+        ray_address: str | None = None, **options) -> FitResult:
     """Fit the problem's transfer function (keyword options: :func:`_fit`). NumPy's
     OpenBLAS runs single-threaded meanwhile (``fit.blas``): beside Dr.Jit's and XLA's
     thread pools on two cores, its threads made a 257² Cholesky take 170 ms instead of 1.
     Dr.Jit's kernel compilation is timed meanwhile (``dvr.march.CompileClock``) and
-    reported with JAX's in ``compile_seconds``, apart from the solver's time."""
+    reported with JAX's in ``compile_seconds``, apart from the solver's time.
+
+    ``workers``: shard the training views over this many Ray actors (a local cluster is
+    started, unless Ray is running in this process already or ``ray_address`` names a
+    cluster to join; the one started here is stopped at the end); see the module
+    docstring and :mod:`fit.distributed`. Needs the ``ray`` extra."""
     with blas_threads(1), CompileClock() as clock:
-        return _fit(problem, solver, clock, **options)
+        if workers is None and ray_address is None:
+            return _fit(problem, solver, clock, **options)
+        if solver not in SOLVERS:
+            raise bad("fit", "solver", solver, f"one of {list(SOLVERS)}")
+        if solver == "lm_jax":
+            raise bad("fit", "solver", solver, "a Dr.Jit solver (lm, gn, bfgs, adam, adam_tuned) "
+                                               "with workers: lm_jax renders with JAX in this process")
+        if options.get("evaluator") is not None:
+            raise bad("fit", "evaluator", options["evaluator"], "None with workers or ray_address "
+                                                               "(they make their own)")
+        options.pop("evaluator", None)
+        from .distributed import sharded_evaluator  # Ray is optional: imported only here
+
+        with sharded_evaluator(problem, workers, ray_address) as ev:
+            return _fit(problem, solver, clock, evaluator=ev, **options)
 
 
 def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "flat", seed: int = 0,
@@ -184,7 +217,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
         patience: int | None = None, stall_rtol: float = 1e-3, ftol: float = 1e-12,
         adam_smooth: float = ADAM_SMOOTH, adam_lr: float | None = None,
         adam_loss: str | None = None, heldout_every: int = 1,
-        lm_tau: float | None = None) -> FitResult:
+        lm_tau: float | None = None, evaluator=None) -> FitResult:
     """Fit the problem's transfer function (see the module docstring).
 
     Args:
@@ -223,6 +256,9 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
             ``fit.runners``.
         lm_tau: LM's initial damping relative to the mean curvature
             (:func:`fit.model.lm_gain`, default ``fit.model.LM_TAU``).
+        evaluator: what renders the training rays (None: this process; a
+            ``fit.distributed.RayBlocks``: Ray workers), shared by every model of the fit
+            and by the renderer of BFGS and the Adams.
     """
     t_wall = time.perf_counter()
     max_steps, rtol, atol = _validate(problem, solver, max_steps, rtol, atol, time_budget, init)
@@ -264,12 +300,15 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
     first_order = "adam" in solver
     t_setup, c_setup = time.perf_counter(), time.process_time()
     evaluators: dict = {}
+    shared = evaluator  # a given one (Ray workers): also the renderer of the Adams
 
     def evaluator():
         """The one block evaluator every compressed model of this fit shares (built on
-        first use): LM-JAX's JAX reference, else Dr.Jit."""
+        first use): the given one, LM-JAX's JAX reference, else Dr.Jit."""
         if "ev" not in evaluators:
-            if solver == "lm_jax":
+            if shared is not None:
+                evaluators["ev"] = shared
+            elif solver == "lm_jax":
                 from .reference_blocks import ReferenceBlocks
 
                 evaluators["ev"] = ReferenceBlocks(problem)
@@ -312,7 +351,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
                            linear_solver=linear_solver, gain=gain, adam_smooth=adam_smooth,
                            adam_lr=adam_lr, adam_loss=adam_loss, lm_tau=lm_tau, lam=lam,
                            robust=robust_of(scale),
-                           evaluator=None if first_order else evaluator(),
+                           evaluator=None if (first_order and shared is None) else evaluator(),
                            blocks_from=previous)
 
     runner = build(y0, None if meta0 is None else meta0.get("gain"),
@@ -323,7 +362,8 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
     compile_s = clock.take() + jax_compile
     setup_s = time.perf_counter() - t_setup - compile_s
     setup_cpu = time.process_time() - c_setup - jax_compile
-    ho_rend = (DrjitRenderer(problem.volume, problem.heldout, problem.knots, problem.settings)
+    ho_rend = (SeriesRenderer(problem.volumes, problem.heldout, problem.heldout_volumes,
+                              problem.knots, problem.settings)
                if (problem.heldout and trace_heldout) else None)
 
     history: list = []

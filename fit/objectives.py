@@ -11,6 +11,10 @@
   × mean squared first difference of the colours in [0, 1]) or the plain L1 / L2 image
   loss of the tuned Adam.
 
+The Dr.Jit ones take an ``evaluator``: what renders the training rays — None (this process,
+:class:`fit.model.LocalBlocks` and :class:`fit.model.SeriesRenderer`) or a distributed one
+(``fit.distributed.RayBlocks``: the views sharded over Ray workers).
+
 Each takes the prior weight ``lam`` (λ of the loss) and an optional robust loss
 (:class:`fit.robust.RobustLoss`, the image residuals ``r`` become ``ψ(r)``) and returns an
 :class:`Objective`: ``fn(y, args) -> (value, None)`` in optimistix's convention, how to turn
@@ -27,9 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from dvr.errors import bad
-from dvr.jax import CallCounts, DrjitRenderer, jax_render_jvp, jax_render_vjp
+from dvr.jax import CallCounts, jax_render_jvp, jax_render_vjp
 
-from .model import DrjitModel
+from .model import DrjitModel, SeriesRenderer
 
 __all__ = ["Objective", "least_squares", "l2_loss", "adam_loss",
            "JACOBIANS"]
@@ -85,9 +89,9 @@ def _image_residual(f, qk, problem, robust):
     return image_res
 
 
-def _hit_renderer(problem) -> DrjitRenderer:
-    return DrjitRenderer(problem.volume, problem.cameras, problem.knots, problem.settings,
-                         keep=problem.hit, rays=problem.rays)
+def _hit_renderer(problem, evaluator=None):
+    """The hit rays of every training view as one renderer (``DrjitRenderer``'s interface)."""
+    return SeriesRenderer.hits(problem) if evaluator is None else evaluator.renderer()
 
 
 def _with_prior(problem, z_fixed, image_res, n_image: int, gain: float, lam: float):
@@ -105,20 +109,21 @@ def _with_prior(problem, z_fixed, image_res, n_image: int, gain: float, lam: flo
 
 def least_squares(problem, z_fixed, jacobian: str = "compressed", gain: float = 1.0,
                   model: DrjitModel | None = None, *, lam: float = 0.0,
-                  robust=None) -> Objective:
+                  robust=None, evaluator=None) -> Objective:
     """LM/GN residuals on Dr.Jit (module docstring); ``model`` reuses a
-    :class:`DrjitModel` of the same mode, prior and robust loss (its cached first Jacobian
-    included)."""
+    :class:`DrjitModel` of the same mode, prior, robust loss and evaluator (its cached
+    first Jacobian included)."""
     if jacobian not in JACOBIANS:
         raise bad("fit", "jacobian", jacobian, "'compressed' (default), 'full' or 'bridge'")
     if jacobian == "bridge":
-        rend = _hit_renderer(problem)
+        rend = _hit_renderer(problem, evaluator)
         qk, _ = _qk(problem, z_fixed)
         image_res = _image_residual(jax_render_jvp(rend), qk, problem, robust)
         fn, size = _with_prior(problem, z_fixed, image_res, problem.res_target.size, gain, lam)
         return _scaled(problem, Objective(fn, size, rend.counts, None, gain=gain), robust)
-    if model is None or model.mode != jacobian or model.lam != lam or model.robust != robust:
-        model = DrjitModel(problem, z_fixed, jacobian, lam=lam, robust=robust)
+    if model is None or model.mode != jacobian or model.lam != lam or model.robust != robust \
+            or (evaluator is not None and model.evaluator is not evaluator):
+        model = DrjitModel(problem, z_fixed, jacobian, lam=lam, robust=robust, evaluator=evaluator)
     prior_lam = 0.0 if jacobian == "compressed" else lam  # compressed: the prior is in G
     fn, size = _with_prior(problem, z_fixed, model.jax_function(), model.out_size, gain, prior_lam)
     return _scaled(problem, Objective(fn, size, model.counts, model, gain=gain), robust)
@@ -131,9 +136,10 @@ def _scaled(problem, obj: Objective, robust=None) -> Objective:
     return obj
 
 
-def l2_loss(problem, z_fixed, scale: float = 1.0, *, lam: float = 0.0, robust=None) -> Objective:
+def l2_loss(problem, z_fixed, scale: float = 1.0, *, lam: float = 0.0, robust=None,
+            evaluator=None) -> Objective:
     """``scale``·L (the problem's loss) through the replayed adjoint."""
-    rend = _hit_renderer(problem)
+    rend = _hit_renderer(problem, evaluator)
     qk, prior = _qk(problem, z_fixed, lam)
     image_res = _image_residual(jax_render_vjp(rend), qk, problem, robust)
     M, offset = problem.n_residuals, problem.miss_loss(robust)
@@ -149,17 +155,19 @@ def l2_loss(problem, z_fixed, scale: float = 1.0, *, lam: float = 0.0, robust=No
     return Objective(loss, None, rend.counts, None, loss_scale=1.0 / scale)
 
 
-def adam_loss(problem, z_fixed, smooth: float = 0.0, params=None, loss: str = "l1") -> Objective:
+def adam_loss(problem, z_fixed, smooth: float = 0.0, params=None, loss: str = "l1", *,
+              evaluator=None) -> Objective:
     """A first-order loss through the replayed adjoint: the mean image loss over the M
     residuals, ``l1`` (Σ|r|/M, DiffDVR's) or ``l2`` (½Σr²/M, the problem's L without a
     prior), plus ``smooth`` × the mean over knots and channels of (c_{k+1} − c_k)² with
     c the colours of a :class:`fit.params.ColourParametrisation` (DiffDVR's prior, in
     its [0, 1] units) — or of q/q_scale for the problem's own parametrisation.
-    ``params``: the parametrisation of ``y`` (default the problem's)."""
+    ``params``: the parametrisation of ``y`` (default the problem's); ``evaluator``: as
+    :func:`least_squares`."""
     if loss not in ("l1", "l2"):
         raise bad("adam_loss", "loss", loss, "'l1' or 'l2'")
     par = problem.params if params is None else params
-    rend = _hit_renderer(problem)
+    rend = _hit_renderer(problem, evaluator)
     f = jax_render_vjp(rend)
     zf = jnp.asarray(z_fixed, jnp.float32)
     tgt, w = jnp.asarray(problem.res_target), jnp.asarray(problem.res_weight)

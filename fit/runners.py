@@ -252,7 +252,9 @@ def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
     ~10× faster than QR, whose XLA CPU implementation was also 2.4× slower on the tiny
     compressed system). ``evaluator``: what renders the ray blocks of the compressed
     models (:class:`fit.model.LocalBlocks` on Dr.Jit by default; LM-JAX's is a
-    :class:`fit.reference_blocks.ReferenceBlocks`); ``blocks_from``: a model whose cached
+    :class:`fit.reference_blocks.ReferenceBlocks`; a ``fit.distributed.RayBlocks`` shards
+    them over Ray workers, and then also renders for BFGS, Adam and the ``full``/``bridge``
+    Jacobians); ``blocks_from``: a model whose cached
     normal-equation sums (same robust loss) the new one may reuse."""
     if solver not in SOLVERS:
         raise bad("fit", "solver", solver, f"one of {list(SOLVERS)}")
@@ -276,7 +278,8 @@ def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
                 gain = lm_gain(model, y0, lm_tau)
                 cal = model
         objective = obj.least_squares(problem, z_fixed, "compressed" if compressed else jacobian,
-                                      gain, model if compressed else None, lam=lam, robust=robust)
+                                      gain, model if compressed else None, lam=lam, robust=robust,
+                                      evaluator=evaluator)
         if cal is not None and objective.model is not cal:
             objective.calibration = cal.counts  # replays that only set the gain
         ls = linear_solver if linear_solver is not None else lx.Normal(lx.Cholesky())
@@ -287,12 +290,13 @@ def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
         # optimistix BFGS starts from an identity inverse Hessian, so the loss should have
         # O(1) curvature: minimise M·L (L itself gave 1e-4 steps)
         objective = obj.l2_loss(problem, z_fixed, scale=float(problem.n_residuals), lam=lam,
-                                robust=robust)
+                                robust=robust, evaluator=evaluator)
         return OptxRunner(optx.BFGS(rtol=rtol, atol=atol), objective, y0)
     if solver == "adam":
         return AdamRunner(obj.adam_loss(problem, z_fixed, adam_smooth,
-                                        solver_params(problem, solver), "l1"), y0,
+                                        solver_params(problem, solver), "l1",
+                                        evaluator=evaluator), y0,
                           lr=ADAM_LR if adam_lr is None else adam_lr)
     return AdamRunner(obj.adam_loss(problem, z_fixed, 0.0, problem.params,
-                                    adam_loss or ADAM_TUNED["loss"]), y0,
+                                    adam_loss or ADAM_TUNED["loss"], evaluator=evaluator), y0,
                       lr=ADAM_TUNED["lr"] if adam_lr is None else adam_lr)
