@@ -21,6 +21,7 @@ run render bench/render.py
 run bridge bench/bridge.py
 run fit bench/fit.py --no-progress --adam-tuning "$DIR/adam_tuning.json"
 run fit_diffdvr bench/fit.py --size diffdvr --no-progress
+run scaling bench/scaling.py
 run jacobian_paths bench/fit.py --jacobian-paths --no-progress
 run tau_sweep bench/fit.py --tau-sweep --no-progress
 run lambda_sweep bench/fit.py --lambda-sweep --no-progress

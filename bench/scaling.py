@@ -54,7 +54,7 @@ from fit.problem import FitProblem  # noqa: E402
 #: what the predictions assume (docs/scaling.md states each)
 ASSUMPTIONS = {
     "volume_voxels": 256, "views": 8, "image": 512, "knots": 64,
-    "step_voxels": 0.5,
+    "step_voxels": 0.2, "step_note": "DiffDVR's step, as scenes/bonsai.toml (bench/fit.py --size diffdvr)",
     "gpu_samples_per_s": 1.0e9,
     "gpu_samples_per_s_note": ("ASSUMED, not measured (no GPU here): primal render + Jacobian "
                                "replay of one sample on one GPU; the model is linear in 1/rate"),
