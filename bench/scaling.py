@@ -285,12 +285,12 @@ def main(argv=None) -> int:
                               predict(rates, 1, cpu), note="the same problem in one process on this "
                               "machine's CPUs: the measured LLVM rate, one BLAS thread, no copy")}
     out["seconds"] = time.perf_counter() - t_all
-    out["loadavg_start"], out["loadavg_end"] = list(load0), list(os.getloadavg())
+    out["load_avg_start"], out["load_avg_end"] = list(load0), list(os.getloadavg())
     text = json.dumps(out)
     if args.out:
         from dvr.io import atomic_write_bytes
 
-        atomic_write_bytes(Path(args.out), (json.dumps(out, indent=1) + "\n").encode("utf-8"))
+        atomic_write_bytes(Path(args.out), (text + "\n").encode("utf-8"))
     print(text)
     return 0
 
