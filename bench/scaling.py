@@ -153,7 +153,7 @@ def predict(rates: dict, W: int, a: dict) -> dict:
     block_bytes = 8 * (7 * R * R + 4 * R)
     t_render = S / a["gpu_samples_per_s"] / W
     t_contract = N * R * R * rates["contract_s_per_ray_R2"] / a["host_cores_per_gpu_worker"] / W
-    t_copy = N * 5 * R * 4 / a["pcie_bytes_per_s"] / W
+    t_copy = 0.0 if a["pcie_bytes_per_s"] is None else N * 5 * R * 4 / a["pcie_bytes_per_s"] / W
     t_comm = rates["rpc_round_trip_s"] + n_blocks * (block_bytes / a["network_bytes_per_s"]
                                                      + rates["sum_block_s"])
     t_solve = rates["driver_lm_step_s"]
@@ -278,7 +278,7 @@ def main(argv=None) -> int:
                                   "n_blocks·t_sum), from the one-process measurements"}
     a = dict(ASSUMPTIONS, hit_fraction=hit / problem.rays.count)
     cpu = dict(a, gpu_samples_per_s=1.0 / rates["sample_s_llvm"], host_cores_per_gpu_worker=1,
-               pcie_bytes_per_s=float("inf"))
+               pcie_bytes_per_s=None)  # None: no device→host copy (strict JSON has no Infinity)
     out["predictions"] = {"assumptions": a,
                           "workers": {str(w): predict(rates, w, a) for w in (1, 8, 64)},
                           "this_machine_one_process": dict(

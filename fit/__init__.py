@@ -11,6 +11,8 @@ Modules, one idea each (``docs/fitting.md``):
 - ``driver.py`` — :func:`fit`: the loop, checkpoints (``checkpoint.py``), Ctrl-C
   (``interrupts.py``), budgets;
 - ``metrics.py``, ``report.py`` — PSNR/SSIM/TF errors and the run folder;
+- ``distributed.py`` — data-parallel fits on Ray (``--workers N``, ``--ray-address``);
+  ``sweep.py`` — ``dvr sweep``: independent fits over a grid of options;
 - ``cli.py`` — ``dvr fit SCENE --out RUN_DIR``.
 
 Names are imported lazily (``import fit`` loads nothing heavy).
@@ -28,6 +30,8 @@ _EXPORTS = {
     "write_report": "fit.report", "evaluate": "fit.report",
     "psnr": "fit.metrics", "ssim": "fit.metrics", "tf_error": "fit.metrics",
     "save_checkpoint": "fit.checkpoint", "load_checkpoint": "fit.checkpoint",
+    "sharded_evaluator": "fit.distributed", "ray_session": "fit.distributed",
+    "run_sweep": "fit.sweep",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -17,6 +17,7 @@ SNIPPETS = {
     "bench_paths": ("jacobian_paths",), "bench_tau": ("tau_sweep",),
     "bench_lambda": ("lambda_sweep",), "bench_illposed": ("illposed",),
     "bench_foreign": ("foreign",), "bench_main_job": ("main_job",),
+    "bench_scaling": ("scaling",), "bench_scaling_predictions": ("scaling",),
 }
 
 SOLVER_NAMES = {"lm": "Levenberg–Marquardt (Dr.Jit)", "gn": "Gauss–Newton (Dr.Jit)",
@@ -55,8 +56,9 @@ def table(header, rows) -> str:
 def _load(d: dict) -> str:
     m = d.get("machine") or {}
     a = m.get("load_average") or ([d["load_avg_1min_start"]] if "load_avg_1min_start" in d else
-                                  [d["load_avg_1min"]] if "load_avg_1min" in d else None)
-    b = m.get("load_average_at_end") or ([d["load_avg_1min_end"]] if "load_avg_1min_end" in d else None)
+                                  [d["load_avg_1min"]] if "load_avg_1min" in d else d.get("load_avg_start"))
+    b = m.get("load_average_at_end") or ([d["load_avg_1min_end"]] if "load_avg_1min_end" in d else
+                                         d.get("load_avg_end"))
     cpus = m.get("cpus") or d.get("cpu_count") or "?"
     la = "—" if a is None else f"{a[0]:.2g}"
     lb = "" if b is None else f" → {b[0]:.2g}"
@@ -320,10 +322,72 @@ def main_job_md(d: dict) -> str:
     return text + table(("main job", "measured"), rows)
 
 
+def scaling_md(d: dict) -> str:
+    """``bench/scaling.py``: one process against Ray workers on the same cores."""
+    text = provenance(d, "python bench/scaling.py")
+    p, it, b = d["problem"], d["lm_iteration"], d["bytes_per_iteration"]
+    cm, chk = d["cost_model"], d["model_check"]
+    w = next(k for k in it if k.startswith("workers_") and k.endswith("_s") and k[8:-2].isdigit())
+    nw = w[8:-2]
+    text += (f"Problem: `{p['scene']}`, {p['views']} views at {p['image'][0]}×{p['image'][1]} "
+             f"({p['hit_rays']} hit rays, {fmt(p['samples_per_hit_ray'])} samples per hit ray, "
+             f"{p['blocks']} ray blocks), R = {p['knots']} knots (P = {p['unknowns']} unknowns), λ from the "
+             f"evidence; {it['iterations_per_fit']} LM iterations per fit, medians of the iterations after "
+             f"the first over fits interleaved one process / workers.\n\n")
+    rows = [("one process: seconds per LM iteration",
+             f"**{fmt(it['one_process_s'])}** (block evaluation {fmt(it['one_process_evaluator_s'])}, "
+             f"driver's step {fmt(it['one_process_driver_s'])})"),
+            (f"{nw} workers: seconds per LM iteration", f"**{fmt(it[w])}**"),
+            (f"overhead of {nw} workers against one process", f"**{fmt(100 * it['overhead'], 2)} %** "
+             f"(target ≤ +{fmt(100 * it['target_overhead'], 2)} %)"),
+            ("against the ideal split of the one-process parts",
+             f"{fmt(100 * it['overhead_vs_ideal_split'], 2)} % ({fmt(it['ideal_split_s'])} s ideal)"),
+            ("bytes per iteration, driver → workers", f"{fmt(b['sent'] / 1e3)} kB"),
+            ("bytes per iteration, workers → driver",
+             f"{fmt(b['received'] / 1e6)} MB ({fmt(b['normal_blocks_calls_per_iteration'])} evaluations × "
+             f"{p['blocks']} blocks × {fmt(8 * b['per_block_numbers'] / 1e3)} kB)"),
+            ("the problem, sent once to each worker", f"{fmt(b['payload_once'] / 1e6)} MB"),
+            ("Ray round trip (a no-op call to every worker)", f"{fmt(1e3 * d['rpc_round_trip_s'], 2)} ms"),
+            ("seconds per sample, render + Jacobian replay (LLVM)",
+             f"{fmt(cm['sample_s_llvm'])} s ({cm['sample_s_llvm_threads']} threads)"),
+            ("seconds per ray·R² of the NumPy contraction (one thread)", f"{fmt(cm['contract_s_per_ray_R2'])} s"),
+            ("the contraction's share of one evaluation", pct(cm["contract_share_of_evaluation"])),
+            ("adding one block's sums on the driver", f"{fmt(1e6 * cm['sum_block_s'], 2)} µs"),
+            (f"cost model for {nw} workers: predicted / measured",
+             f"{fmt(chk['predicted_workers_s'])} s / {fmt(chk['measured_workers_s'])} s")]
+    return text + table(("quantity", "value"), rows)
+
+
+def scaling_predictions_md(d: dict) -> str:
+    """The cost model's seconds per LM iteration for the DiffDVR-size problem."""
+    text = provenance(d, "python bench/scaling.py")
+    pr = d["predictions"]
+    a = pr["assumptions"]
+    text += (f"{a['volume_voxels']}³ voxels, {a['views']} views of {a['image']}², {a['knots']} knots, step "
+             f"{fmt(a['step_voxels'])} voxel; hit fraction {fmt(a['hit_fraction'])} (measured on the CT head "
+             f"views); **{fmt(a['gpu_samples_per_s'])} samples/s of render + replay per GPU, assumed, not "
+             f"measured**; the contraction on {a['host_cores_per_gpu_worker']} host cores per worker; "
+             f"PCIe {fmt(a['pcie_bytes_per_s'] / 1e9)} GB/s; network {fmt(a['network_bytes_per_s'] / 1e9)} GB/s.\n\n")
+    rows = []
+    for k, r in pr["workers"].items():
+        rows.append((k, f"**{fmt(r['seconds_per_iteration'])}**", fmt(r["render_replay_s"]),
+                     fmt(r["contraction_s"]), fmt(r["jacobian_copy_s"]), fmt(r["communication_s"]),
+                     fmt(r["driver_lm_step_s"]), f"{r['blocks']} ({r['block_rays']})",
+                     f"{fmt(r['bytes_per_iteration'] / 1e6)} MB"))
+    text += table(("GPU workers", "s / iteration", "render + replay", "contraction", "Jacobian copy",
+                   "communication", "driver step", "blocks (rays)", "bytes / iteration"), rows)
+    cpu = pr.get("this_machine_one_process")
+    if cpu:
+        text += (f"\nThe same model at this machine's measured CPU rates, one process: "
+                 f"**{fmt(cpu['seconds_per_iteration'])} s per iteration**.\n")
+    return text
+
+
 RENDERERS = {"bench_main_job": main_job_md, "bench_render": render_md, "bench_bridge": bridge_md, "bench_fit": fit_md,
              "bench_adam_tuning": adam_tuning_md, "bench_diffdvr": diffdvr_md, "bench_paths": paths_md,
              "bench_tau": tau_md, "bench_lambda": lambda_md, "bench_illposed": illposed_md,
-             "bench_foreign": foreign_md}
+             "bench_foreign": foreign_md, "bench_scaling": scaling_md,
+             "bench_scaling_predictions": scaling_predictions_md}
 
 
 def tables(data: dict) -> dict:

@@ -3,7 +3,7 @@
 ``docs/generated/bench_*.md`` (included by ``docs/benchmarks.md`` and ``docs/fitting.md``)
 must be exactly what ``docs/figures/benchmarks.py`` makes of ``docs/generated/bench/*.json``
 today; every JSON there is one line with the command that wrote it and the load average;
-the two benchmark pages include every snippet and carry no hand-typed measurements in
+the benchmark pages (benchmarks, fitting, scaling) include every snippet and carry no hand-typed measurements in
 their prose (a number followed by a unit of time, speed or quality)."""
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def test_generated_tables_match_the_json():
 MEASUREMENT = re.compile(r"\b\d+(?:\.\d+)?(?:\s?(?:s|ms|dB|MB|GB|it/s)(?![\w²])|×(?!\d))")
 
 
-@pytest.mark.parametrize("page", ["benchmarks.md", "fitting.md"])
+@pytest.mark.parametrize("page", ["benchmarks.md", "fitting.md", "scaling.md"])
 def test_pages_quote_no_hand_typed_measurements(page):
     text = (ROOT / "docs" / page).read_text()
     text = re.sub(r"```.*?```", "", text, flags=re.S)  # code blocks: commands, not results
@@ -57,7 +57,7 @@ def test_pages_quote_no_hand_typed_measurements(page):
 
 
 def test_every_snippet_is_included():
-    pages = (ROOT / "docs" / "benchmarks.md").read_text() + (ROOT / "docs" / "fitting.md").read_text()
+    pages = "".join((ROOT / "docs" / p).read_text() for p in ("benchmarks.md", "fitting.md", "scaling.md"))
     for name in benchmarks.SNIPPETS:
         assert f'"generated/{name}.md"' in pages, f"{name}.md is included by no page"
 
