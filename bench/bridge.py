@@ -1,7 +1,8 @@
 """Overhead of calling the Dr.Jit renderer from JAX (``dvr.jax``), printed as JSON.
 
 On the CT head scene at 128×128 (one view, the scene's TF), with kernels cached (each
-timing is the median of 5 calls after 2 warm-up calls):
+timing is the median of ``--reps`` calls (default 15) after 3 warm-up calls, direct and
+through JAX timed alternately):
 
 - ``render_s``: ``DrjitRenderer.render`` called directly (NumPy in and out);
 - ``bridge_render_s``: the same through a jitted JAX function (``jax_render_vjp``);
@@ -9,7 +10,7 @@ timing is the median of 5 calls after 2 warm-up calls):
 - ``bridge_grad_s``: a jitted ``jax.value_and_grad`` of an L2 loss through the bridge;
 - ``overhead_*``: the differences, and as fractions of the direct times.
 
-Usage: ``python bench/bridge.py [--size 128]``.
+Usage: ``python bench/bridge.py [--size 128] [--reps 15] [--out FILE]``.
 """
 
 from __future__ import annotations
@@ -33,20 +34,25 @@ from dvr.io import load_scene  # noqa: E402
 from dvr.jax import DrjitRenderer, jax_render_vjp  # noqa: E402
 
 
-def _time(fn, reps=5, warm=2):
+def _time_pair(fa, fb, reps=15, warm=3):
+    """Medians of ``fa`` and ``fb``, timed alternately (a, b, a, b, …) after ``warm`` calls
+    of each, so that a drift of the machine's load or clock falls on both alike."""
     for _ in range(warm):
-        fn()
-    ts = []
+        fa()
+        fb()
+    ta, tb = [], []
     for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+        for fn, ts in ((fa, ta), (fb, tb)):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+    return statistics.median(ta), statistics.median(tb)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=128)
+    ap.add_argument("--reps", type=int, default=15, help="timed calls of each (alternating)")
     ap.add_argument("--out", help="also write the JSON line to this file")
     a = ap.parse_args()
     sc = load_scene(ROOT / "scenes" / "ct_head.toml")
@@ -56,18 +62,17 @@ def main():
     q, k = tf.emission.astype(np.float32), tf.absorption.astype(np.float32)
     target = r.render(q, k) * 0.9
 
-    render_s = _time(lambda: r.render(q, k))
     f = jax_render_vjp(r)
     fj = jax.jit(f)
-    bridge_render_s = _time(lambda: fj(q, k).block_until_ready())
+    render_s, bridge_render_s = _time_pair(lambda: r.render(q, k), lambda: fj(q, k).block_until_ready(),
+                                           a.reps)
 
     def direct_grad():
         img = r.render_for_vjp(q, k)
         r.vjp(q, k, 2 * (img - target))
-    grad_direct_s = _time(direct_grad)
     tj = jnp.asarray(target)
     vg = jax.jit(jax.value_and_grad(lambda a, b: jnp.sum((f(a, b) - tj) ** 2), argnums=(0, 1)))
-    bridge_grad_s = _time(lambda: jax.block_until_ready(vg(q, k)))
+    grad_direct_s, bridge_grad_s = _time_pair(direct_grad, lambda: jax.block_until_ready(vg(q, k)), a.reps)
     out = {
         "scene": "scenes/ct_head.toml", "image": [a.size, a.size], "kernels": "cached",
         "render_s": render_s, "bridge_render_s": bridge_render_s,
@@ -83,7 +88,9 @@ def main():
                load_avg_1min=round(os.getloadavg()[0], 2), cpu_count=os.cpu_count())
     text = json.dumps(out)
     if a.out:
-        Path(a.out).write_text(text + "\n")
+        from dvr.io import atomic_write_bytes
+
+        atomic_write_bytes(Path(a.out), (text + "\n").encode("utf-8"))
     print(text)
 
 

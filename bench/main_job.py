@@ -45,7 +45,8 @@ def main() -> int:
         unc = m.get("uncertainty") or {}
         ev = m.get("evidence") or {}
         out = {
-            "command": "dvr fit scenes/ct_head.toml --out RUN (scripts/main.sh)",
+            "command": "python bench/main_job.py " + " ".join(sys.argv[1:]),
+            "job": "dvr fit scenes/ct_head.toml --out RUN (what scripts/main.sh runs)",
             "end_to_end_seconds": round(wall, 2),
             "fit_wall_seconds": m.get("wall_time_s"), "solve_seconds": m.get("solve_time_s"),
             "compile_seconds": m.get("compile_time_s"), "iterations": m.get("iterations"),

@@ -356,9 +356,12 @@ def main(argv=None) -> int:
     out["timing_note"] = (f"best of {reps} runs (JAX: best of 3) on a shared {os.cpu_count()}-core "
                           "machine; a load average above the core count means other processes "
                           "competed for the CPUs")
+    out["command"] = "python bench/render.py " + " ".join(str(a) for a in (argv if argv is not None else sys.argv[1:]))
     text = json.dumps(out)
     if args.out:
-        Path(args.out).write_text(text + "\n")
+        from dvr.io import atomic_write_bytes
+
+        atomic_write_bytes(Path(args.out), (text + "\n").encode("utf-8"))
     print(text)
     return 0
 

@@ -54,7 +54,7 @@ def table(header, rows) -> str:
 
 
 def _load(d: dict) -> str:
-    m = d.get("machine") or {}
+    m = d.get("machine") if isinstance(d.get("machine"), dict) else {}
     a = m.get("load_average") or ([d["load_avg_1min_start"]] if "load_avg_1min_start" in d else
                                   [d["load_avg_1min"]] if "load_avg_1min" in d else d.get("load_avg_start"))
     b = m.get("load_average_at_end") or ([d["load_avg_1min_end"]] if "load_avg_1min_end" in d else
@@ -156,6 +156,12 @@ def fit_md(f: dict) -> str:
     for name in ("adam", "adam_tuned", "lm_jax", "bfgs", "gn"):
         if f"lm_speedup_vs_{name}" not in s:
             continue
+        if s.get(f"lm_speedup_vs_{name}") is None:  # LM's best stays (just) below this solver's
+            lm_best = (f.get("solvers", {}).get("lm") or {}).get("best_heldout_psnr")
+            rows.append((f"`{name}`", fmt(s.get(f"{name}_best_heldout_psnr"), 4),
+                         fmt(s.get(f"{name}_seconds_to_its_best")),
+                         f"not reached (LM's best {fmt(lm_best, 7)} dB)", "—", "—"))
+            continue
         rows.append((f"`{name}`", fmt(s.get(f"{name}_best_heldout_psnr"), 4),
                      fmt(s.get(f"{name}_seconds_to_its_best")), fmt(s.get(f"lm_seconds_to_{name}_best")),
                      f"**{fmt(s.get(f'lm_speedup_vs_{name}'))}×**", f"{fmt(s.get(f'lm_speedup_vs_{name}_cpu'))}×"))
@@ -170,9 +176,17 @@ def fit_md(f: dict) -> str:
                  f"{fmt(s['lm_jax_seconds_per_iteration'])} s, LM on Dr.Jit "
                  f"{fmt(s['lm_seconds_per_iteration'])} s "
                  f"(**{fmt(s['lm_jax_iteration_ratio'])}×**).\n")
+    a, at = s.get("adam_best_heldout_psnr"), s.get("adam_tuned_best_heldout_psnr")
+    if a is not None and at is not None:
+        text += (f"\nThe tuned Adam's best held-out PSNR is {fmt(at - a, 2)} dB "
+                 f"{'above' if at >= a else 'below'} the DiffDVR protocol's"
+                 + (" — the learning rate and loss tuned on the tooth buy little on this scene, "
+                    "so both ratios are given." if abs(at - a) < 1.0 else ".") + "\n")
     text += (f"\nLM meets the targets (held-out ≥ 50 dB, TF errors ≤ 1 %): "
              f"{fmt(s.get('lm_meets_targets'))}; LM ≥ 10× sooner than the tuned Adam: "
-             f"{fmt(s.get('lm_10x_sooner_than_adam_tuned'))}.\n")
+             f"{fmt(s.get('lm_10x_sooner_than_adam_tuned'))}; than the DiffDVR protocol's Adam: "
+             f"{fmt(None if s.get('lm_speedup_vs_adam') is None else s['lm_speedup_vs_adam'] >= 10)} "
+             f"(by wall clock).\n")
     return text
 
 
