@@ -113,10 +113,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
            "scene's, 1000000)")
     a("--workers", type=int, metavar="N",
       help="shard the training rays over N Ray worker actors (a local Ray cluster, started "
-           "and stopped here; needs the ray extra: pip install -e .[ray])")
+           "and stopped here; needs the ray extra: pip install -e .[ray]); default: one process, no Ray")
     a("--ray-address", metavar="ADDR",
       help="join the Ray cluster at ADDR (e.g. HOST:6379) instead of starting one; without "
-           "--workers, one worker per CPU (per GPU with DVR_BACKEND=cuda)")
+           "--workers, one worker per CPU (per GPU with DVR_BACKEND=cuda); default: no cluster joined")
     a("--no-progress", action="store_true", help="no progress bar")
     a("--no-images", action="store_true", help="skip the per-view PNG/EXR images")
     return parser

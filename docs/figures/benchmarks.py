@@ -44,7 +44,10 @@ def fmt(x, digits: int = 3) -> str:
 
 
 def pct(x, digits: int = 2) -> str:
-    return "—" if x is None else f"{100 * float(x):.{digits}g} %"
+    if x is None:
+        return "—"
+    v = 100 * float(x)
+    return f"{v:.0f} %" if abs(v) >= 10 ** digits else f"{v:.{digits}g} %"
 
 
 def table(header, rows) -> str:

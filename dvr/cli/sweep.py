@@ -29,7 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     a("--workers", type=int, metavar="N",
       help="run the fits as Ray tasks, N at a time, on a local Ray cluster (needs the ray "
            "extra: pip install -e .[ray]); default: one after another in this process")
-    a("--ray-address", metavar="ADDR", help="run the tasks on the Ray cluster at ADDR")
+    a("--ray-address", metavar="ADDR", help="run the tasks on the Ray cluster at ADDR; default: a local cluster with --workers, "
+                                           "else no Ray")
     a("--fit", nargs=argparse.REMAINDER, default=[], metavar="FIT_OPTION",
       help="last: the rest of the command line are dvr fit options for every fit "
            "(e.g. --fit --max-steps 20 --no-images)")
