@@ -46,11 +46,13 @@ if LOG:
         finally:
             sys.stderr = tee.a
             lines = [ln for ln in tee.buf.getvalue().splitlines() if ln.strip()]
-            args = [re.sub(r"/tmp/pytest-of-[^/]+/pytest-\d+/[^/]+", "$TMP", str(a))
-                    for a in (argv if argv is not None else sys.argv[1:])]
+            def tmp(text):
+                return re.sub(r"/tmp/pytest-of-[^/]+/pytest-\d+/[^/ ']+", "$TMP", str(text))
+
+            args = [tmp(a) for a in (argv if argv is not None else sys.argv[1:])]
             with open(LOG, "a", encoding="utf-8") as f:
                 f.write(json.dumps({"test": os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0],
                                     "argv": args, "rc": rc,
-                                    "stderr_last": lines[-1] if lines else ""}) + "\n")
+                                    "stderr_last": tmp(lines[-1]) if lines else ""}) + "\n")
 
     dvr.cli.main = _logged_main

@@ -64,7 +64,7 @@ def load_transfer(path, *, knots: int = 64, value_range=None,
         raise bad(f, "path", str(path), "a TOML file with a [transfer] table")
     if not isinstance(doc["transfer"], dict):
         raise bad(f, "path", str(path),
-                  f"a [transfer] *table* (here 'transfer' is a {type(doc['transfer']).__name__})")
+                  f"a [transfer] *table* (here 'transfer' is of type {type(doc['transfer']).__name__})")
     return TransferFunction.from_dict(doc["transfer"])
 
 
