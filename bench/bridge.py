@@ -16,12 +16,13 @@ Usage: ``python bench/bridge.py [--size 128] [--reps 15] [--out FILE]``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
 import time
 from pathlib import Path
+
+from emit import emit_json  # noqa: E402  (bench/emit.py: one JSON line, --out)
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -86,12 +87,7 @@ def main():
     }
     out.update(command="python bench/bridge.py " + " ".join(sys.argv[1:]),
                load_avg_1min=round(os.getloadavg()[0], 2), cpu_count=os.cpu_count())
-    text = json.dumps(out)
-    if a.out:
-        from dvr.io import atomic_write_bytes
-
-        atomic_write_bytes(Path(a.out), (text + "\n").encode("utf-8"))
-    print(text)
+    emit_json(out, a.out, "bridge.py")
 
 
 if __name__ == "__main__":

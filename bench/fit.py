@@ -58,6 +58,8 @@ import sys
 import time
 from pathlib import Path
 
+from emit import emit_json  # noqa: E402  (bench/emit.py: one JSON line, --out)
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -100,11 +102,7 @@ def emit(result: dict, out: str | None):
     """Print the JSON object as ONE line (and write it to ``out``)."""
     result.setdefault("machine", {})["load_average_at_end"] = [round(x, 2) for x in os.getloadavg()]
     result["command"] = "python bench/fit.py " + " ".join(sys.argv[1:])
-    text = json.dumps(result, separators=(",", ":"))
-    if out:
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        Path(out).write_text(text + "\n")
-    print(text)
+    emit_json(result, out, "fit.py")
 
 
 def make_problem(scene_name: str, image: int, knots: int, **kw) -> FitProblem:

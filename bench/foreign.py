@@ -37,29 +37,20 @@ import sys
 import time
 from pathlib import Path
 
+from emit import emit_json  # noqa: E402  (bench/emit.py: one JSON line, --out)
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from dvr.io import atomic_write_bytes, load_scene  # noqa: E402
+from dvr.io import load_scene  # noqa: E402
 from fit.driver import fit  # noqa: E402
 from fit.problem import FitProblem  # noqa: E402
 from fit.synthetic import SyntheticTargets  # noqa: E402
 
 SCENES = ("tooth", "engine", "fuel", "nucleon", "hydrogen_orbital", "ct_head", "ct_chest",
           "analytic")
-
-
-def coverage(problem, res) -> tuple[int, int]:
-    """(identifiable knot values within one sigma of the truth, identifiable values)."""
-    u = res.uncertainty
-    theta = problem.params.theta(res.z_best)
-    t = problem.true_tf.resampled(problem.knots)
-    truth = np.concatenate([t.emission, t.absorption[:, None]], 1)
-    sd = np.concatenate([u["emission"], u["absorption"][:, None]], 1)
-    ok = np.concatenate([u["emission_identifiable"], u["absorption_identifiable"][:, None]], 1)
-    return int(np.sum(np.abs(theta - truth)[ok] <= sd[ok])), int(ok.sum())
 
 
 def run(name: str, size: int, views: int, synthetic: SyntheticTargets, progress: bool) -> dict:
@@ -71,7 +62,8 @@ def run(name: str, size: int, views: int, synthetic: SyntheticTargets, progress:
     t_targets = time.perf_counter() - t0
     res = fit(p, "lm", progress=progress)
     e = p.tf_error(res.tf, res.uncertainty["identifiable"])
-    within, n = coverage(p, res)
+    z = p.sigma_distances(res)
+    within, n = int(np.sum(z <= 1)), int(z.size)
     return {"scene": name, "volume": list(sc.volume.shape_xyz), "true_knots": sc.transfer.knots,
             "targets": synthetic.describe(sc), "tf_error_kappa": e["kappa"], "tf_error_q": e["q"],
             "worst_knot_kappa": e["worst_knot"]["kappa"], "worst_knot_q": e["worst_knot"]["q"],
@@ -123,15 +115,10 @@ def mitsuba(progress: bool) -> dict:
                    true_tf=sc.transfer, noise=noise)
     res = fit(p, "lm", progress=progress)
     e = p.tf_error(res.tf)
-    u, t = res.uncertainty, sc.transfer
-    theta = p.params.theta(res.z_best)
-    truth = np.concatenate([t.emission, t.absorption[:, None]], 1)
-    sd = np.concatenate([u["emission"], u["absorption"][:, None]], 1)
-    ok = np.concatenate([u["emission_identifiable"], u["absorption_identifiable"][:, None]], 1)
-    z = np.abs(theta - truth)[ok] / sd[ok]
+    z = p.sigma_distances(res)
     return {"scene": "analytic phantom, affine TF", "views": 4, "size": 32, "spp": 1024,
             "batches": 16, "tf_error_kappa": e["kappa"], "tf_error_q": e["q"],
-            "identifiable_values": int(ok.sum()), "within_1sigma": float(np.mean(z <= 1)),
+            "identifiable_values": int(z.size), "within_1sigma": float(np.mean(z <= 1)),
             "within_2sigma": float(np.mean(z <= 2)), "within_3sigma": float(np.mean(z <= 3)),
             "lam": res.evidence["lam"], "iterations": res.iterations,
             "fit_seconds": res.solve_seconds, "target_seconds": t_targets}
@@ -176,10 +163,7 @@ def main(argv=None) -> int:
            "load_avg_1min_start": load0, "load_avg_1min_end": os.getloadavg()[0],
            "seconds": time.perf_counter() - t0, "cpu_count": os.cpu_count(),
            "machine": platform.machine()}
-    text = json.dumps(out)
-    if a.out:
-        atomic_write_bytes(a.out, (text + "\n").encode())
-    print(text)
+    emit_json(out, a.out, "foreign.py")
     return 0
 
 

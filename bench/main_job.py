@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from emit import emit_json  # noqa: E402  (bench/emit.py: one JSON line, --out)
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -60,10 +62,7 @@ def main() -> int:
             "machine": {"cpus": os.cpu_count(), "load_average": [round(x, 2) for x in load0],
                         "load_average_at_end": [round(x, 2) for x in os.getloadavg()]},
         }
-    text = json.dumps(out)
-    if a.out:
-        Path(a.out).write_text(text + "\n")
-    print(text)
+    emit_json(out, a.out, "main_job.py")
     return 0
 
 

@@ -59,6 +59,8 @@ import sys
 import time
 from pathlib import Path
 
+from emit import emit_json  # noqa: E402  (bench/emit.py: one JSON line, --out)
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -357,12 +359,7 @@ def main(argv=None) -> int:
                           "machine; a load average above the core count means other processes "
                           "competed for the CPUs")
     out["command"] = "python bench/render.py " + " ".join(str(a) for a in (argv if argv is not None else sys.argv[1:]))
-    text = json.dumps(out)
-    if args.out:
-        from dvr.io import atomic_write_bytes
-
-        atomic_write_bytes(Path(args.out), (text + "\n").encode("utf-8"))
-    print(text)
+    emit_json(out, args.out, "render.py")
     return 0
 
 

@@ -32,12 +32,13 @@ Usage: ``python bench/scaling.py [--size 128] [--iters 6] [--repeats 3] [--worke
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
 import time
 from pathlib import Path
+
+from emit import emit_json  # noqa: E402  (bench/emit.py: one JSON line, --out)
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -286,12 +287,7 @@ def main(argv=None) -> int:
                               "machine's CPUs: the measured LLVM rate, one BLAS thread, no copy")}
     out["seconds"] = time.perf_counter() - t_all
     out["load_avg_start"], out["load_avg_end"] = list(load0), list(os.getloadavg())
-    text = json.dumps(out)
-    if args.out:
-        from dvr.io import atomic_write_bytes
-
-        atomic_write_bytes(Path(args.out), (text + "\n").encode("utf-8"))
-    print(text)
+    emit_json(out, args.out, "scaling.py")
     return 0
 
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from dvr.errors import bad
 
-__all__ = ["psnr", "ssim", "gaussian_window", "tf_error", "mse"]
+__all__ = ["psnr", "ssim", "gaussian_window", "tf_error", "mse", "sigma_distances"]
 
 
 def _as_stack(func: str, name: str, x) -> np.ndarray:
@@ -162,3 +162,22 @@ def tf_error(fitted, true, hist_counts, hist_edges, identifiable=None) -> dict:
             worst[name], worst[f"{name}_knot"] = None, None
     out["worst_knot"] = worst
     return out
+
+
+def sigma_distances(theta, truth, uncertainty) -> np.ndarray:
+    """``|θ − θ_true| / σ`` of every identifiable knot value (1-D, float64).
+
+    ``theta``, ``truth``: ``(R, 4)`` knot values per row (q_r, q_g, q_b, κ) — the fit's and
+    the true TF's on the fit's knots; ``uncertainty``: the fit's one-sigma values
+    (``FitResult.uncertainty``: ``emission`` (R, 3), ``absorption`` (R,) and their
+    ``*_identifiable`` masks). Calibrated error bars put about 68 % of these at ≤ 1,
+    95 % at ≤ 2."""
+    u = uncertainty
+    sd = np.concatenate([np.asarray(u["emission"], np.float64),
+                         np.asarray(u["absorption"], np.float64)[:, None]], 1)
+    ok = np.concatenate([np.asarray(u["emission_identifiable"], bool),
+                         np.asarray(u["absorption_identifiable"], bool)[:, None]], 1)
+    theta, truth = np.asarray(theta, np.float64), np.asarray(truth, np.float64)
+    if theta.shape != sd.shape or truth.shape != sd.shape:
+        raise bad("sigma_distances", "theta/truth", (theta.shape, truth.shape), f"shape {sd.shape}")
+    return np.abs(theta - truth)[ok] / sd[ok]

@@ -62,7 +62,7 @@ from dvr.render import render
 
 from .params import CurvaturePrior, Parametrisation
 from .robust import LOSSES
-from .metrics import tf_error
+from .metrics import sigma_distances, tf_error
 from .sampling import (HIST_BINS, sample_histogram, series_sample_histogram,
                        series_visible_histogram, visible_histogram)
 from .synthetic import SyntheticTargets
@@ -359,6 +359,15 @@ class FitProblem:
             return None
         w, edges = self.visibility()
         return tf_error(tf, self.true_tf, w, edges, identifiable)
+
+    def sigma_distances(self, res) -> np.ndarray | None:
+        """:func:`fit.metrics.sigma_distances` of a fit ``res`` (``FitResult``) against the
+        truth on the fit's knots (None without a truth or without uncertainties)."""
+        if self.true_tf is None or res.uncertainty is None:
+            return None
+        t = self.true_tf.resampled(self.knots)
+        truth = np.concatenate([t.emission, t.absorption[:, None]], 1)
+        return sigma_distances(self.params.theta(res.z_best), truth, res.uncertainty)
 
     def miss_loss(self, robust=None) -> float:
         """The constant part of the loss L from the rays that miss the box:

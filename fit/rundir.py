@@ -35,6 +35,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from dvr.errors import bad
+from dvr.io.files import fsync_dir
 
 __all__ = ["Owned", "FIT_OWNED", "FIT_REPORT", "RENDER_OWNED", "writable_dir", "writable_file", "claim",
            "clear", "staging", "publish", "owned_files"]
@@ -204,19 +205,6 @@ def staging(folder, owned: Owned):
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _fsync_dir(d: Path) -> None:
-    try:
-        fd = os.open(d, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def publish(stage, folder, owned: Owned, *, last=(), keep=()) -> list[Path]:
     """Move every file under ``stage`` to the same relative path in ``folder``, after
     removing every file of ``folder`` that ``owned`` matches except ``keep`` (relative
@@ -239,6 +227,6 @@ def publish(stage, folder, owned: Owned, *, last=(), keep=()) -> list[Path]:
         with contextlib.suppress(OSError):  # an owned subfolder the new run left empty
             (d / sub).rmdir()
     for sub in {Path(r).parent for r in order if "/" in r}:
-        _fsync_dir(d / sub)
-    _fsync_dir(d)
+        fsync_dir(d / sub)
+    fsync_dir(d)
     return done

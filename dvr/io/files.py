@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ..errors import bad
 
-__all__ = ["atomic_path", "atomic_write_bytes", "as_path", "existing_file"]
+__all__ = ["atomic_path", "atomic_write_bytes", "as_path", "existing_file", "fsync_dir"]
 
 
 # ---------------------------------------------------------------------------------------
@@ -36,7 +36,7 @@ def existing_file(func: str, path) -> Path:
     return p
 
 
-def _fsync_dir(directory: Path) -> None:
+def fsync_dir(directory: Path) -> None:
     """Flush a directory entry (the rename) to disk; best effort (not on every OS)."""
     try:
         fd = os.open(directory, os.O_RDONLY)
@@ -93,7 +93,7 @@ def atomic_path(path):
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
-    _fsync_dir(p.parent)
+    fsync_dir(p.parent)
 
 
 def atomic_write_bytes(path, data) -> None:

@@ -46,15 +46,9 @@ def _foreign(name, seed=1, **kw):
     return FitProblem.from_scene(sc, knots=64, heldout=2, synthetic=syn)
 
 
-def _coverage(problem, res):
-    """(within one sigma, identifiable) counts over the knot values."""
-    u = res.uncertainty
-    theta = problem.params.theta(res.z_best)
-    t = problem.true_tf.resampled(problem.knots)
-    truth = np.concatenate([t.emission, t.absorption[:, None]], 1)
-    sd = np.concatenate([u["emission"], u["absorption"][:, None]], 1)
-    ok = np.concatenate([u["emission_identifiable"], u["absorption_identifiable"][:, None]], 1)
-    return int(np.sum(np.abs(theta - truth)[ok] <= sd[ok])), int(ok.sum())
+def _coverage(z):
+    """(knot values within one sigma, identifiable knot values) of ``sigma_distances``."""
+    return int(np.sum(z <= 1)), int(z.size)
 
 
 RESULTS: dict = {}
@@ -67,7 +61,7 @@ def test_foreign_noisy_targets_meet_the_bars(name):
     e = p.tf_error(res.tf, res.uncertainty["identifiable"])
     hp = res.history[res.best_iteration - 1]["heldout_psnr"]
     sigma = res.evidence["sigma"]
-    within, n = _coverage(p, res)
+    within, n = _coverage(p.sigma_distances(res))
     RESULTS[name] = (within, n)
     print(f"\n{name}: {res.iterations} iterations, TF error kappa {e['kappa']:.4f} q {e['q']:.4f}, "
           f"worst knot kappa {e['worst_knot']['kappa']:.3f}, held-out {hp:.2f} dB, "
@@ -84,7 +78,7 @@ def test_error_bars_are_calibrated():
     counts = dict(RESULTS)
     for seed in (2, 3):
         p = _foreign("nucleon", seed=seed, size=32)
-        counts[f"nucleon/{seed}"] = _coverage(p, fit(p, "lm", progress=False))
+        counts[f"nucleon/{seed}"] = _coverage(p.sigma_distances(fit(p, "lm", progress=False)))
     within = sum(w for w, _ in counts.values())
     total = sum(n for _, n in counts.values())
     print(f"\ncoverage of one sigma: {within}/{total} = {within / total:.3f} ({counts})")

@@ -34,16 +34,10 @@ def test_mitsuba_targets_within_their_error_bars():
                    true_tf=sc.transfer, noise=noise)
     res = fit(p, "lm", progress=False)
     e = p.tf_error(res.tf)
-    u = res.uncertainty
-    theta = p.params.theta(res.z_best)
-    t = sc.transfer
-    truth = np.concatenate([t.emission, t.absorption[:, None]], 1)
-    sd = np.concatenate([u["emission"], u["absorption"][:, None]], 1)
-    ok = np.concatenate([u["emission_identifiable"], u["absorption_identifiable"][:, None]], 1)
-    z = np.abs(theta - truth)[ok] / sd[ok]
+    z = p.sigma_distances(res)
     print(f"\nMitsuba targets: TF error kappa {e['kappa']:.4f} q {e['q']:.4f}; "
-          f"{ok.sum()} identifiable values, within 1/2/3 sigma: {np.mean(z <= 1):.2f}/"
+          f"{z.size} identifiable values, within 1/2/3 sigma: {np.mean(z <= 1):.2f}/"
           f"{np.mean(z <= 2):.2f}/{np.mean(z <= 3):.2f}; lambda {res.evidence['lam']:.2e}")
     assert e["kappa"] <= 0.03 and e["q"] <= 0.03
-    assert ok.sum() > 50 and np.mean(z <= 3) >= 0.95
+    assert z.size > 50 and np.mean(z <= 3) >= 0.95
     assert isinstance(res.tf, dvr.TransferFunction)
