@@ -5,6 +5,8 @@ LLVM, GPU via CUDA) in primal, forward and replayed-reverse mode.
 
 Layers (each imports only the ones above it in this list):
 
+- ``dvr.errors``, ``dvr.interrupts`` — the error messages and the Ctrl-C policy (used by
+  every layer);
 - ``dvr.model`` — Volume, TransferFunction, Camera, Rays, RenderSettings (NumPy);
 - ``dvr.analytic`` — analytic test volumes and transfer functions;
 - ``dvr.march`` — the EA step and the passes over it (Dr.Jit);

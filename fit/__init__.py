@@ -9,11 +9,13 @@ Modules, one idea each (``docs/fitting.md``):
 - ``objectives.py`` — what each solver minimises, as JAX functions;
 - ``runners.py`` — one runner per solver family (optimistix, Adam);
 - ``driver.py`` — :func:`fit`: the loop, checkpoints (``checkpoint.py``), Ctrl-C
-  (``interrupts.py``), budgets;
-- ``metrics.py``, ``report.py`` — PSNR/SSIM/TF errors and the run folder;
+  (``dvr.interrupts``), budgets;
+- ``metrics.py``, ``report.py`` — PSNR/SSIM/TF errors and the run folder (written
+  through ``dvr.io.rundir``); ``html_report.py`` and ``report_cli.py`` — ``report.html``
+  and ``dvr report RUN``;
 - ``distributed.py`` — data-parallel fits on Ray (``--workers N``, ``--ray-address``);
   ``sweep.py`` — ``dvr sweep``: independent fits over a grid of options;
-- ``cli.py`` — ``dvr fit SCENE --out RUN_DIR``.
+- ``cli.py`` — ``dvr fit SCENE --out RUN_DIR``; ``sweep_cli.py`` — ``dvr sweep``.
 
 Names are imported lazily (``import fit`` loads nothing heavy).
 """

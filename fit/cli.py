@@ -17,14 +17,14 @@ cluster instead; ``fit.distributed``): the same result as one process, and the
 checkpoint resumes with or without workers. Ray is the optional ``ray`` extra
 (``pip install -e .[ray]``).
 
-The run folder (``fit.rundir``): a folder that holds anything is refused unless
+The run folder (``dvr.io.rundir``): a folder that holds anything is refused unless
 ``--resume`` (continue the run in it; the checkpoint must be of the same problem) or
 ``--overwrite`` (start again: the files a fit writes there are removed first, others
 stay). The report is written into a temporary folder inside RUN_DIR and moved into place
 at the end, ``metrics.json`` last, so a crash never leaves half a report; ``report.html``
 is then rebuilt from the files in place (it names the run folder).
 
-Ctrl-C (``fit.interrupts``): before the first iteration it stops at once (nothing was
+Ctrl-C (``dvr.interrupts``): before the first iteration it stops at once (nothing was
 computed, nothing is written); during the fit the first stops after the current
 iteration and a second one at once; either way the best result is written and the exit
 status is 130. Ctrl-C while the result is written only makes the exit status 130. Prints
@@ -231,9 +231,9 @@ def run(args, callback=None) -> int:
     from .checkpoint import CHECKPOINT_NAME
     from .driver import fit
     from .html_report import write_html
-    from .interrupts import sigint_deferred, sigint_policy
+    from dvr.interrupts import sigint_deferred, sigint_policy
     from .report import write_report
-    from .rundir import FIT_OWNED, FIT_REPORT, claim, clear, publish, staging
+    from dvr.io.rundir import FIT_OWNED, FIT_REPORT, claim, clear, publish, staging
 
     check_arguments(args)
     workers, address = getattr(args, "workers", None), getattr(args, "ray_address", None)

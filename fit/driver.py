@@ -63,7 +63,7 @@ from dvr.model import TransferFunction
 from .blas import blas_threads
 from .checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from .evidence import evidence, initial_lambda, posterior
-from .interrupts import is_interrupt, sigint_to_flag
+from dvr.interrupts import is_interrupt, sigint_to_flag
 from .metrics import psnr
 from .model import LM_TAU, DrjitModel, LocalBlocks, SeriesRenderer
 from .problem import FitProblem

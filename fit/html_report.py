@@ -21,7 +21,7 @@ larger, and a run with ``--no-images`` has a page of ~200 KB.
 
 Run folders of older versions work: every key of ``metrics.json`` is optional (a missing
 one shows as "—" or leaves its section out) and missing pictures are reported as such;
-``dvr report RUN`` (``dvr.cli.report``) rebuilds the page of any run folder.
+``dvr report RUN`` (``fit.report_cli``) rebuilds the page of any run folder.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: (module prefix, layer): the longest matching prefix decides
 LAYERS = (
-    ("dvr.errors", 0), ("dvr._llvm", 0),
+    ("dvr.errors", 0), ("dvr._llvm", 0), ("dvr.interrupts", 0),
     ("dvr.model", 1),
     ("dvr.analytic", 2), ("dvr.march", 2),
     ("dvr.render", 3),

@@ -21,8 +21,8 @@ COMMANDS = {
     "gradcheck": ("dvr.cli.gradcheck", "check Dr.Jit images and gradients against the JAX reference"),
     "crosscheck": ("dvr.cli.crosscheck", "compare with Mitsuba 3 (Monte Carlo) on a scene"),
     "mitsuba-scene": ("dvr.cli.mitsuba_scene", "export a scene as a Mitsuba 3 scene (XML + .vol grids)"),
-    "report": ("dvr.cli.report", "rebuild a fit's report.html from its run folder"),
-    "sweep": ("dvr.cli.sweep", "independent fits over a grid of dvr fit options, with a summary table"),
+    "report": ("fit.report_cli", "rebuild a fit's report.html from its run folder"),
+    "sweep": ("fit.sweep_cli", "independent fits over a grid of dvr fit options, with a summary table"),
 }
 
 
@@ -64,7 +64,7 @@ def _parser(name: str, help_text: str) -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Run ``dvr`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status.
 
-    Every command runs under ``fit.interrupts.sigint_policy``: Ctrl-C exits with 130, also
+    Every command runs under ``dvr.interrupts.sigint_policy``: Ctrl-C exits with 130, also
     when a library wrapped the ``KeyboardInterrupt`` (Dr.Jit and JAX do). Warnings print
     as one line, ``dvr <command>: warning: …`` (no source path and line). Called as the
     program (``argv`` None), a Ctrl-C after the command has finished (while Python shuts
@@ -97,7 +97,7 @@ def main(argv=None) -> int:
 
 def _run(mod, name: str, args) -> int:
     """``mod.run(args)`` with bad input as a one-line message (2) and Ctrl-C as 130."""
-    from fit.interrupts import is_interrupt, sigint_policy
+    from ..interrupts import is_interrupt, sigint_policy
 
     with sigint_policy() as sig:
         pressed = (lambda: sig is not None and sig.presses > 0)

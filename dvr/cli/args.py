@@ -1,6 +1,6 @@
 """Argument helpers shared by the ``dvr`` subcommands: checks that name the flag, the
 value given and what is valid (``dvr.errors.bad``), the output-folder check
-(:func:`writable_dir`, :func:`writable_file`, from :mod:`fit.rundir`, which ``dvr fit``
+(:func:`writable_dir`, :func:`writable_file`, from :mod:`dvr.io.rundir`, which ``dvr fit``
 uses too) and the help
 formatter that shows every default."""
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from fit.rundir import writable_dir, writable_file
+from dvr.io.rundir import writable_dir, writable_file
 
 from ..errors import bad
 

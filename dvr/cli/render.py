@@ -25,7 +25,7 @@ Options:
                       call when the scene jitters, as the offsets are drawn for all views
                       together); ``--iso VALUE`` (an s value) goes to it as ``iso``.
 
-The output folder (``fit.rundir``): one that holds anything is refused unless
+The output folder (``dvr.io.rundir``): one that holds anything is refused unless
 ``--overwrite``, which replaces the ``view_NNN`` files there (all of them: none of an
 earlier render with more views stays behind; other files stay). Nothing is written unless
 every view rendered: the folder is checked, the scene, the transfer file and all views
@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fit.rundir import RENDER_OWNED, claim, publish, staging
+from dvr.io.rundir import RENDER_OWNED, claim, publish, staging
 
 from ..errors import bad
 from ..io import auto_exposure, load_transfer, read_scene_doc, scene_from_dict, write_exr, write_png

@@ -14,9 +14,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from fit.html_report import write_html
+    from .html_report import write_html
 
-    from ..errors import bad
+    from dvr.errors import bad
 
     if args.out is not None and not str(args.out).endswith((".html", ".htm")):
         raise bad("dvr report", "--out", args.out, "a file name ending in .html")

@@ -43,7 +43,7 @@ def run(args) -> int:
 
     from fit.sweep import plan, run_sweep
 
-    from ..errors import bad
+    from dvr.errors import bad
 
     if args.workers is not None and args.workers < 1:
         raise bad(_F, "--workers", args.workers, "an integer N >= 1 (fits at a time)")
