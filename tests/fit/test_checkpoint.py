@@ -16,8 +16,21 @@ from fit.problem import FitProblem
 
 R = 8
 
+@pytest.fixture
+def one_thread():
+    """Dr.Jit on one thread: its float atomics then add in one order, so two runs of a
+    fit are the same to the bit (on several threads the adjoint's sums differ by
+    round-off, which Adam's and BFGS's trajectories amplify)."""
+    import drjit as dr
+
+    n = dr.thread_count()
+    dr.set_thread_count(1)
+    yield
+    dr.set_thread_count(n)
+
+
 @pytest.mark.parametrize("solver,n,k", [("lm", 30, 5), ("adam", 30, 11), ("bfgs", 30, 13)])
-def test_resume_equals_uninterrupted(problem, tmp_path, solver, n, k):
+def test_resume_equals_uninterrupted(problem, tmp_path, one_thread, solver, n, k):
     full = fit(problem, solver, max_steps=n, run_dir=tmp_path / "a", progress=False)
     part = fit(problem, solver, max_steps=k, run_dir=tmp_path / "b", progress=False)
     assert part.iterations == k
@@ -29,9 +42,10 @@ def test_resume_equals_uninterrupted(problem, tmp_path, solver, n, k):
     assert rest.status == full.status
     la = np.array([h["loss"] for h in full.history])
     lb = np.array([h["loss"] for h in rest.history])
-    # Dr.Jit's float32 scatter order is not deterministic: equal up to round-off
-    assert np.allclose(la, lb, rtol=1e-3, atol=1e-12), (la[-3:], lb[-3:])
-    assert np.allclose(full.tf.absorption, rest.tf.absorption, rtol=1e-3, atol=1e-6)
+    # one thread (the fixture): the resumed fit is the uninterrupted one, to round-off of
+    # the checkpoint's float64 state
+    assert np.allclose(la, lb, rtol=1e-9, atol=0), (la[-3:], lb[-3:])
+    assert np.allclose(full.tf.absorption, rest.tf.absorption, rtol=1e-9, atol=0)
 
 
 def test_resume_refuses_another_problem(problem, scene, tmp_path):
