@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import bad
 from .march import (EA, MarchSettings, VolumeRays, adjoint, device_floats, device_grid, device_rays,
-                    pack_table, primal, rgba_numpy, tangent, types)
+                    lanes_for, pack_table, primal, rgba_numpy, tangent, types)
 from .model import Camera, Rays, RenderSettings, TransferFunction, Volume
 
 __all__ = ["RenderOp", "render_rays", "render_rays_autodiff", "render", "compose_rgba",
@@ -49,23 +49,30 @@ def tangent_rgba(m, dC, dlogT, T, background):
 class RenderOp(dr.CustomOp):
     """Primal: march each ray; backward: replay it; forward: tangent march. ``material``
     (default plain EA) turns each sample's TF value into what it composites (shaded EA
-    passes its own, ``dvr.modes.shading``)."""
+    passes its own, ``dvr.modes.shading``). ``lanes``: a
+    :class:`dvr.march.LanePermutation` when ``ray`` is in a permuted lane order
+    (:func:`dvr.march.lane_order`): the image and its tangent are put back in ray order,
+    ∂L/∂RGBA is brought into lane order for the replay."""
 
-    def eval(self, grid, table, ray, st, want_grid_grad, material=EA):
+    def eval(self, grid, table, ray, st, want_grid_grad, material=EA, lanes=None):
         self.m = m = types(st.double)
         self.table, self.st, self.want_grid_grad = table, st, want_grid_grad
-        self.material = material
+        self.material, self.lanes = material, lanes
         self.path = VolumeRays(m, grid, ray, st)
         C, T = primal(m, self.path, table, st.knots, material=material)
         dr.eval(C, T)
         self.C, self.T = C, T
-        return compose_rgba(m, C, T, st.background)
+        return self._to_rays(compose_rgba(m, C, T, st.background))
+
+    def _to_rays(self, x):
+        return x if self.lanes is None else self.lanes.to_rays(x)
 
     def backward(self):
         m, st = self.m, self.st
         grad_table = dr.zeros(m.Float, dr.width(self.table))
         grad_grid = dr.zeros(m.Float, dr.width(self.path.grid)) if self.want_grid_grad else None
-        dC, dT = split_grad_out(m, self.grad_out(), st.background)
+        g = self.grad_out()
+        dC, dT = split_grad_out(m, g if self.lanes is None else self.lanes.to_lanes(g), st.background)
         adjoint(m, self.path, self.table, st.knots, self.C, dC, dT * self.T, grad_table,
                 grad_grid=grad_grid, material=self.material)
         self.set_grad_in("table", grad_table)
@@ -79,7 +86,7 @@ class RenderOp(dr.CustomOp):
         tt = tt if dr.width(tt) == dr.width(self.table) else None
         dC, dlogT = tangent(m, self.path, self.table, st.knots, tangent_table=tt,
                             tangent_grid=tg, material=self.material)
-        self.set_grad_out(tangent_rgba(m, dC, dlogT, self.T, st.background))
+        self.set_grad_out(self._to_rays(tangent_rgba(m, dC, dlogT, self.T, st.background)))
 
     def name(self):
         return "dvr_render"
@@ -121,9 +128,10 @@ def render_rays(volume: Volume, emission, absorption, rays: Rays,
 
     Gradients flow (``dr.backward``/``dr.forward``) to whichever of emission, absorption
     and grid have ``dr.enable_grad`` set."""
-    m, st, g, table, ray = _prepare("render_rays", volume, emission, absorption, rays,
-                                    settings, grid)
-    return dr.custom(RenderOp, g, table, ray, st, dr.grad_enabled(g))
+    m, st, g, table, _ = _prepare("render_rays", volume, emission, absorption, rays,
+                                  settings, grid)
+    ray, lanes = lanes_for(rays, m)  # lanes that balance the LLVM thread pool
+    return dr.custom(RenderOp, g, table, ray, st, dr.grad_enabled(g), EA, lanes)
 
 
 def render_rays_autodiff(volume: Volume, emission, absorption, rays: Rays,

@@ -9,15 +9,16 @@
 - ``passes.py`` — primal, replayed adjoint, forward (tangent) and Jacobian passes.
 """
 
-from .backend import (CompileClock, Ray, backend, device_floats, device_grid, device_rays, rgba_numpy,
-                      set_backend, types)
+from .backend import (CompileClock, LanePermutation, Ray, backend, device_floats, device_grid, device_rays,
+                      lane_order, lanes_for, rgba_numpy, set_backend, types)
 from .passes import (EA, JACOBIAN_COLUMNS, Material, adjoint, jacobian, primal,
                      sample_counts, tangent, visibility)
 from .paths import Segments, VolumeRays
 from .settings import MarchSettings
 from .step import ea_step, gather_hat, pack_table, phi_series, sample_s, scatter_hat, tf_lookup
 
-__all__ = ["CompileClock", "EA", "JACOBIAN_COLUMNS", "MarchSettings", "Material", "Ray", "Segments",
+__all__ = ["CompileClock", "EA", "JACOBIAN_COLUMNS", "LanePermutation", "MarchSettings", "Material", "Ray",
+           "Segments", "lane_order", "lanes_for",
            "VolumeRays", "adjoint", "backend", "device_floats", "device_grid", "device_rays",
            "ea_step", "gather_hat", "jacobian", "pack_table", "phi_series", "primal",
            "rgba_numpy", "sample_counts", "sample_s", "scatter_hat", "set_backend", "tangent", "tf_lookup",

@@ -20,7 +20,8 @@ import numpy as np
 from ..errors import bad
 
 __all__ = ["set_backend", "backend", "types", "Ray", "device_rays", "device_grid",
-           "device_floats", "rgba_numpy", "CompileClock"]
+           "device_floats", "rgba_numpy", "CompileClock", "LanePermutation", "lane_order",
+           "LLVM_WORK_UNIT", "LANE_CHUNK", "lanes_for"]
 
 _BACKEND = {"name": None, "module": None}
 _TYPES: dict = {}
@@ -94,6 +95,78 @@ def device_rays(rays, m) -> Ray:
                               m.Array3f(*(rays.directions.T.astype(dt))),
                               m.Float(np.zeros(rays.count, dt)), m.Float(length.astype(dt)),
                               m.Float(rays.xi.astype(dt)))
+    return rays.cache[key]
+
+
+#: lanes per work unit of Dr.Jit's LLVM thread pool (drjit-core's DRJIT_POOL_BLOCK_SIZE)
+LLVM_WORK_UNIT = 16384
+#: rays kept together when :func:`lane_order` deals them out (an image row at 256²)
+LANE_CHUNK = 256
+
+
+def lane_order(n: int, m) -> np.ndarray | None:
+    """A lane order that balances the LLVM thread pool, or None (keep the rays' order).
+
+    Dr.Jit's LLVM backend cuts a launch of ``n`` lanes into work units of
+    :data:`LLVM_WORK_UNIT` consecutive lanes, one unit per task. Rays in image order make
+    those units horizontal bands of very different cost (sky above, the volume in the
+    middle), so on a few threads one band finishes last. Dealing chunks of
+    :data:`LANE_CHUNK` consecutive rays out to the units in turn (unit u gets chunks
+    u, u + U, u + 2U, … of U units) gives every unit a sample of the whole image while
+    neighbouring lanes still march neighbouring rays (a random order is about twice as
+    slow: incoherent gathers). Returns ``order`` (int64, length n): lane j marches ray
+    ``order[j]``; None on CUDA, on one thread, or when ``n`` fits in one unit."""
+    if m.name != "llvm" or n <= LLVM_WORK_UNIT or dr.thread_count() < 2:
+        return None
+    units = -(-n // LLVM_WORK_UNIT)
+    chunks = -(-n // LANE_CHUNK)
+    starts = np.concatenate([np.arange(u, chunks, units) for u in range(units)]) * LANE_CHUNK
+    return np.concatenate([np.arange(s, min(s + LANE_CHUNK, n)) for s in starts])
+
+
+class LanePermutation:
+    """Rays marched in a permuted lane order (:func:`lane_order`) and the way back:
+    :meth:`rays` permutes a :class:`Ray`, :meth:`to_rays` puts per-lane results (Float,
+    Array3f or Array4f) back in ray order, :meth:`to_lanes` brings per-ray inputs (e.g.
+    ∂L/∂RGBA) into lane order."""
+
+    def __init__(self, m, order: np.ndarray):
+        self.m = m
+        inverse = np.empty_like(order)
+        inverse[order] = np.arange(order.size)
+        self.order, self.inverse = m.UInt32(order.astype(np.uint32)), m.UInt32(inverse.astype(np.uint32))
+
+    @staticmethod
+    def _gather(m, x, idx):
+        if isinstance(x, m.Float):
+            return dr.gather(m.Float, x, idx)
+        return type(x)(*(dr.gather(m.Float, c, idx) for c in x))
+
+    def rays(self, ray: Ray) -> Ray:
+        g = self._gather
+        return Ray(g(self.m, ray.o, self.order), g(self.m, ray.d, self.order),
+                   g(self.m, ray.t_start, self.order), g(self.m, ray.t_far, self.order),
+                   g(self.m, ray.xi, self.order))
+
+    def to_rays(self, x):
+        return self._gather(self.m, x, self.inverse)
+
+    def to_lanes(self, x):
+        return self._gather(self.m, x, self.order)
+
+
+def lanes_for(rays, m):
+    """``(Ray in lane order, LanePermutation or None)`` for :class:`dvr.model.Rays` (cached
+    with the rays)."""
+    key = ("lanes", m.name, m.double)
+    if key not in rays.cache:
+        ray = device_rays(rays, m)
+        order = lane_order(rays.count, m)
+        if order is None:
+            rays.cache[key] = (ray, None)
+        else:
+            perm = LanePermutation(m, order)
+            rays.cache[key] = (perm.rays(ray), perm)
     return rays.cache[key]
 
 
