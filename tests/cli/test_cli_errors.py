@@ -154,7 +154,7 @@ def test_bad_scene_files_name_the_key(files, capsys):
 def test_oserror_and_memoryerror_become_one_line(files, capsys, monkeypatch):
     from dvr.cli import render as cmd_render
 
-    for exc, words in ((MemoryError(), ["out of memory"]),
+    for exc, words in ((MemoryError(), ["out of memory (the arrays of this run do not fit)"]),
                        (OSError(28, "No space left on device", "/x/view_000.exr"),
                         ["/x/view_000.exr: No space left on device"]),
                        (PermissionError(13, "Permission denied"), ["Permission denied"])):
