@@ -109,7 +109,7 @@ def _prepare(func, volume, emission, absorption, rays, settings, grid):
     g = device_grid(volume, m) if grid is None else grid
     if dr.width(g) != volume.data.size:
         raise bad(func, "grid", f"{dr.width(g)} values", f"{volume.data.size} voxel values (nz·ny·nx)")
-    return m, st, g, pack_table(m, q, k), device_rays(rays, m)
+    return m, st, g, pack_table(m, q, k)
 
 
 def render_rays(volume: Volume, emission, absorption, rays: Rays,
@@ -128,8 +128,7 @@ def render_rays(volume: Volume, emission, absorption, rays: Rays,
 
     Gradients flow (``dr.backward``/``dr.forward``) to whichever of emission, absorption
     and grid have ``dr.enable_grad`` set."""
-    m, st, g, table, _ = _prepare("render_rays", volume, emission, absorption, rays,
-                                  settings, grid)
+    m, st, g, table = _prepare("render_rays", volume, emission, absorption, rays, settings, grid)
     ray, lanes = lanes_for(rays, m)  # lanes that balance the LLVM thread pool
     return dr.custom(RenderOp, g, table, ray, st, dr.grad_enabled(g), EA, lanes)
 
@@ -141,10 +140,10 @@ def render_rays_autodiff(volume: Volume, emission, absorption, rays: Rays,
     the symbolic loop (``max_iterations``, default :func:`max_steps`, must bound every
     ray's step count, else the gradients are silently wrong). It stores the loop's
     trajectory: a test oracle for the replayed adjoint, not for production."""
-    m, st, g, table, ray = _prepare("render_rays_autodiff", volume, emission, absorption,
-                                    rays, settings, grid)
+    m, st, g, table = _prepare("render_rays_autodiff", volume, emission, absorption, rays,
+                               settings, grid)
     n = max_steps(rays, st) if max_iterations is None else int(max_iterations)
-    C, T = primal(m, VolumeRays(m, g, ray, st), table, st.knots, max_iterations=n)
+    C, T = primal(m, VolumeRays(m, g, device_rays(rays, m), st), table, st.knots, max_iterations=n)
     return compose_rgba(m, C, T, st.background)
 
 

@@ -80,21 +80,24 @@ class Ray:
         self.o, self.d, self.t_start, self.t_far, self.xi = o, d, t_start, t_far, xi
 
 
-def device_rays(rays, m) -> Ray:
-    """The :class:`dvr.model.Rays` as a :class:`Ray` of type set ``m`` (cached).
+def device_rays(rays, m, order: np.ndarray | None = None) -> Ray:
+    """The :class:`dvr.model.Rays` as a :class:`Ray` of type set ``m`` (cached), in ray
+    order or, with ``order``, lane j holding ray ``order[j]`` (:func:`lanes_for`; one
+    permuted copy is cached per rays and type set).
 
     Rays restart at their entry point (computed in float64 here), so the marcher's t runs
     over [0, L] and sample positions carry no rounding from the eye's distance:
     ``t_start' = 0``, ``t_far' = L`` (a miss gets ``t_far' = −1 <= t_start'``)."""
-    key = ("rays", m.name, m.double)
+    key = ("rays", m.name, m.double, order is not None)
     if key not in rays.cache:
         dt = _dtype(m)
-        entry = rays.entry_points
-        length = np.where(rays.t_far > rays.t_start, rays.t_far - rays.t_start, -1.0)
+        sel = slice(None) if order is None else order
+        entry = rays.entry_points[sel]
+        length = np.where(rays.t_far > rays.t_start, rays.t_far - rays.t_start, -1.0)[sel]
         rays.cache[key] = Ray(m.Array3f(*(entry.T.astype(dt))),
-                              m.Array3f(*(rays.directions.T.astype(dt))),
+                              m.Array3f(*(rays.directions[sel].T.astype(dt))),
                               m.Float(np.zeros(rays.count, dt)), m.Float(length.astype(dt)),
-                              m.Float(rays.xi.astype(dt)))
+                              m.Float(rays.xi[sel].astype(dt)))
     return rays.cache[key]
 
 
@@ -119,55 +122,45 @@ def lane_order(n: int, m) -> np.ndarray | None:
     if m.name != "llvm" or n <= LLVM_WORK_UNIT or dr.thread_count() < 2:
         return None
     units = -(-n // LLVM_WORK_UNIT)
-    chunks = -(-n // LANE_CHUNK)
-    starts = np.concatenate([np.arange(u, chunks, units) for u in range(units)]) * LANE_CHUNK
-    return np.concatenate([np.arange(s, min(s + LANE_CHUNK, n)) for s in starts])
+    chunk = np.arange(-(-n // LANE_CHUNK))
+    starts = chunk[np.argsort(chunk % units, kind="stable")] * LANE_CHUNK  # unit by unit
+    order = (starts[:, None] + np.arange(LANE_CHUNK)).ravel()
+    return order[order < n]
 
 
 class LanePermutation:
-    """Rays marched in a permuted lane order (:func:`lane_order`) and the way back:
-    :meth:`rays` permutes a :class:`Ray`, :meth:`to_rays` puts per-lane results (Float,
-    Array3f or Array4f) back in ray order, :meth:`to_lanes` brings per-ray inputs (e.g.
-    ∂L/∂RGBA) into lane order."""
+    """The way back from a permuted lane order (:func:`lane_order`): :meth:`to_rays` puts
+    per-lane results (Float, Array3f or Array4f) back in ray order, :meth:`to_lanes`
+    brings per-ray inputs (e.g. ∂L/∂RGBA) into lane order."""
 
     def __init__(self, m, order: np.ndarray):
-        self.m = m
+        self.m, self.host_order = m, order
         inverse = np.empty_like(order)
         inverse[order] = np.arange(order.size)
         self.order, self.inverse = m.UInt32(order.astype(np.uint32)), m.UInt32(inverse.astype(np.uint32))
 
-    @staticmethod
-    def _gather(m, x, idx):
-        if isinstance(x, m.Float):
-            return dr.gather(m.Float, x, idx)
-        return type(x)(*(dr.gather(m.Float, c, idx) for c in x))
-
-    def rays(self, ray: Ray) -> Ray:
-        g = self._gather
-        return Ray(g(self.m, ray.o, self.order), g(self.m, ray.d, self.order),
-                   g(self.m, ray.t_start, self.order), g(self.m, ray.t_far, self.order),
-                   g(self.m, ray.xi, self.order))
+    def _gather(self, x, idx):
+        if isinstance(x, self.m.Float):
+            return dr.gather(self.m.Float, x, idx)
+        return type(x)(*(dr.gather(self.m.Float, c, idx) for c in x))
 
     def to_rays(self, x):
-        return self._gather(self.m, x, self.inverse)
+        return self._gather(x, self.inverse)
 
     def to_lanes(self, x):
-        return self._gather(self.m, x, self.order)
+        return self._gather(x, self.order)
 
 
-def lanes_for(rays, m):
-    """``(Ray in lane order, LanePermutation or None)`` for :class:`dvr.model.Rays` (cached
-    with the rays)."""
-    key = ("lanes", m.name, m.double)
+def lanes_for(rays, m) -> tuple[Ray, LanePermutation | None]:
+    """``(Ray in lane order, LanePermutation or None)`` for :class:`dvr.model.Rays`: the
+    rays uploaded in :func:`lane_order` (cached with the rays, per type set and per
+    whether the pool has several threads), or in ray order with None."""
+    key = ("lanes", m.name, m.double, dr.thread_count() >= 2)
     if key not in rays.cache:
-        ray = device_rays(rays, m)
         order = lane_order(rays.count, m)
-        if order is None:
-            rays.cache[key] = (ray, None)
-        else:
-            perm = LanePermutation(m, order)
-            rays.cache[key] = (perm.rays(ray), perm)
-    return rays.cache[key]
+        rays.cache[key] = None if order is None else LanePermutation(m, order)
+    perm = rays.cache[key]
+    return device_rays(rays, m, None if perm is None else perm.host_order), perm
 
 
 def device_grid(volume, m):
