@@ -25,13 +25,15 @@ def strict(x):
     return x
 
 
-def emit_json(result: dict, out, script: str) -> str:
+def emit_json(result: dict, out, script: str, argv=None) -> str:
     """Print ``result`` as one JSON line (strict JSON: NaN and Infinity become null) and
-    write it to ``out`` (a path, or None); ``command`` records how it was made unless
+    write it to ``out`` (a path, or None); ``command`` records how it was made
+    (``python bench/SCRIPT`` and ``argv``, default the process's arguments) unless
     already set."""
     from dvr.io import atomic_write_bytes
 
-    result.setdefault("command", f"python bench/{script} " + " ".join(sys.argv[1:]))
+    args = sys.argv[1:] if argv is None else argv
+    result.setdefault("command", f"python bench/{script} " + " ".join(str(a) for a in args))
     text = json.dumps(strict(result), allow_nan=False)
     if out:
         p = Path(out)

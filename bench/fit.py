@@ -101,7 +101,6 @@ def machine() -> dict:
 def emit(result: dict, out: str | None):
     """Print the JSON object as ONE line (and write it to ``out``)."""
     result.setdefault("machine", {})["load_average_at_end"] = [round(x, 2) for x in os.getloadavg()]
-    result["command"] = "python bench/fit.py " + " ".join(sys.argv[1:])
     emit_json(result, out, "fit.py")
 
 

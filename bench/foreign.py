@@ -159,11 +159,10 @@ def main(argv=None) -> int:
            "bars": {"tf_error": 0.03, "heldout_psnr": 40.0},
            "meets_bars": [r["scene"] for r in rows if r["tf_error_kappa"] <= 0.03
                           and r["tf_error_q"] <= 0.03 and r["heldout_psnr"] >= 40.0],
-           "command": "python bench/foreign.py " + " ".join(sys.argv[1:] if argv is None else argv),
            "load_avg_1min_start": load0, "load_avg_1min_end": os.getloadavg()[0],
            "seconds": time.perf_counter() - t0, "cpu_count": os.cpu_count(),
            "machine": platform.machine()}
-    emit_json(out, a.out, "foreign.py")
+    emit_json(out, a.out, "foreign.py", argv)
     return 0
 
 

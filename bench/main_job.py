@@ -47,7 +47,6 @@ def main() -> int:
         unc = m.get("uncertainty") or {}
         ev = m.get("evidence") or {}
         out = {
-            "command": "python bench/main_job.py " + " ".join(sys.argv[1:]),
             "job": "dvr fit scenes/ct_head.toml --out RUN (what scripts/main.sh runs)",
             "end_to_end_seconds": round(wall, 2),
             "fit_wall_seconds": m.get("wall_time_s"), "solve_seconds": m.get("solve_time_s"),

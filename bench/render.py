@@ -358,8 +358,7 @@ def main(argv=None) -> int:
     out["timing_note"] = (f"best of {reps} runs (JAX: best of 3) on a shared {os.cpu_count()}-core "
                           "machine; a load average above the core count means other processes "
                           "competed for the CPUs")
-    out["command"] = "python bench/render.py " + " ".join(str(a) for a in (argv if argv is not None else sys.argv[1:]))
-    emit_json(out, args.out, "render.py")
+    emit_json(out, args.out, "render.py", argv)
     return 0
 
 

@@ -184,8 +184,7 @@ def main(argv=None) -> int:
     q, k = problem.params.qk(problem.start_z("flat"))
     local = LocalBlocks(problem)  # one process: shared by every model of its fits
     cores = os.cpu_count() or 1
-    out: dict = {"command": "python bench/scaling.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-                 "machine": {"cpus": cores, "platform": platform.platform(),
+    out: dict = {"machine": {"cpus": cores, "platform": platform.platform(),
                              "python": platform.python_version()},
                  "problem": {"scene": "scenes/ct_head.toml", "views": len(problem.cameras),
                              "image": [args.size, args.size], "knots": R,
@@ -287,7 +286,7 @@ def main(argv=None) -> int:
                               "machine's CPUs: the measured LLVM rate, one BLAS thread, no copy")}
     out["seconds"] = time.perf_counter() - t_all
     out["load_avg_start"], out["load_avg_end"] = list(load0), list(os.getloadavg())
-    emit_json(out, args.out, "scaling.py")
+    emit_json(out, args.out, "scaling.py", argv)
     return 0
 
 
