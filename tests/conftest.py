@@ -22,6 +22,10 @@ if LOG:
 
     _main = dvr.cli.main
 
+    def _tmp(text) -> str:
+        """``text`` with the test's temporary folder written ``$TMP``."""
+        return re.sub(r"/tmp/pytest-of-[^/]+/pytest-\d+/[^/ ']+", "$TMP", str(text))
+
     class _Tee(io.TextIOBase):
         def __init__(self, a):
             self.a, self.buf = a, io.StringIO()
@@ -46,13 +50,10 @@ if LOG:
         finally:
             sys.stderr = tee.a
             lines = [ln for ln in tee.buf.getvalue().splitlines() if ln.strip()]
-            def tmp(text):
-                return re.sub(r"/tmp/pytest-of-[^/]+/pytest-\d+/[^/ ']+", "$TMP", str(text))
-
-            args = [tmp(a) for a in (argv if argv is not None else sys.argv[1:])]
+            args = [_tmp(a) for a in (argv if argv is not None else sys.argv[1:])]
             with open(LOG, "a", encoding="utf-8") as f:
                 f.write(json.dumps({"test": os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0],
                                     "argv": args, "rc": rc,
-                                    "stderr_last": tmp(lines[-1]) if lines else ""}) + "\n")
+                                    "stderr_last": _tmp(lines[-1]) if lines else ""}) + "\n")
 
     dvr.cli.main = _logged_main
