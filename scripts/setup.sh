@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Idempotent set-up: a libLLVM that Dr.Jit accepts (>= 16), Debian's chromium for the
 # browser tests, a virtual environment in .venv at the repository root, and the project
-# installed into it (editable) with the test and ray extras (Ray: dvr fit --workers,
+# installed into it (editable) with the test, ray and vtk extras (Ray: dvr fit --workers,
 # dvr sweep --workers, and their tests on a real local cluster).
 # Sourced by scripts/main.sh and scripts/test.sh; safe to run again.
 set -euo pipefail
@@ -68,6 +68,29 @@ MSG
     fi
 fi
 
+# Mesa's software OpenGL for VTK's offscreen rendering (the vtk extra: dvr crosscheck
+# --renderer vtk and the VTK tests): EGL first, OSMesa as the fallback.
+have_mesa() {
+    # EGL, Mesa's software rasteriser and OSMesa, as the dynamic linker sees them.
+    local libs; libs="$(ldconfig -p 2>/dev/null)" || return 1
+    grep -q 'libEGL.so.1 ' <<<"$libs" && grep -q 'libOSMesa.so' <<<"$libs" \
+        && compgen -G "/usr/lib/*/dri/swrast_dri.so" >/dev/null
+}
+if ! have_mesa; then
+    if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
+        echo "[dvr setup] installing Mesa (libegl1 libgl1-mesa-dri libosmesa6) with apt-get (for VTK)" >&2
+        { apt-get update -qq >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+              libegl1 libgl1-mesa-dri libosmesa6 libxrender1 libxcursor1 libxft2 libxinerama1 >/dev/null; } \
+            || echo "[dvr setup] WARNING: apt-get install of Mesa failed; the VTK tests will fail" >&2
+    else
+        cat >&2 <<'MSG'
+[dvr setup] NOTE: VTK renders offscreen through Mesa (EGL or OSMesa); without them the
+VTK tests fail. Debian/Ubuntu, as root:
+  apt-get update && apt-get install libegl1 libgl1-mesa-dri libosmesa6
+MSG
+    fi
+fi
+
 PY="${PYTHON:-python3}"
 if [ ! -x .venv/bin/python ]; then
     echo "[dvr setup] creating .venv" >&2
@@ -78,7 +101,7 @@ STAMP=.venv/.dvr-installed
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
     echo "[dvr setup] installing Python packages into .venv (first run takes a few minutes)" >&2
     .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-    .venv/bin/python -m pip install -q -e ".[test,ray]"
+    .venv/bin/python -m pip install -q -e ".[test,ray,vtk]"
     touch "$STAMP"
 fi
 # Record the library for the CLI (dvr/__init__.py reads DRJIT_LIBLLVM_PATH).
