@@ -31,7 +31,12 @@ key                meaning (unit)                                               
                    (*required* with ``paths`` and ``glob``: one range for the
                    whole series; an analytic series defaults to its min..max)
 ``spacing``        voxel size ``[sx, sy, sz]`` (world units), overrides file    file, else 1
-``origin``         low corner of the box ``[ox, oy, oz]`` (world units)         file, else 0
+``origin``         low corner of the voxel cells ``[ox, oy, oz]`` (world        file, else 0
+                   units; the first voxel centre is ``origin + spacing/2``,
+                   VTK's image-data Origin)
+``box``            the rendered box: ``"cells"`` (the voxel cells, dvr's and    "cells"
+                   Mitsuba's) or ``"points"`` (the outer voxel centres, as
+                   VTK, ParaView and 3D Slicer; nothing is extrapolated)
 ``flip``           axes to reverse, a list of ``"x"``, ``"y"``, ``"z"`` (e.g.    []
                    ``["x", "z"]`` turns a scan stored head-down upright: a
                    180° rotation about y; one axis alone mirrors the volume)
@@ -121,6 +126,7 @@ import numpy as np
 from ..analytic import ANALYTIC_FIELDS, ANALYTIC_SERIES, analytic_field, analytic_series
 from ..errors import bad
 from ..model import Camera, RenderSettings, TransferFunction, Volume, fibonacci_sphere, orbit
+from ..model.volume import BOXES
 from ..render import render
 from .transfers import read_toml
 from .volumes import load_volume
@@ -129,7 +135,7 @@ __all__ = ["Scene", "load_scene", "read_scene_doc", "scene_from_dict", "save_sce
 
 _TOP_KEYS = ("description", "volume", "transfer", "render", "camera", "views")
 _VOLUME_KEYS = ("path", "paths", "glob", "analytic", "shape", "steps", "blobs", "radius",
-                "softness", "range", "spacing", "origin", "flip")
+                "softness", "range", "spacing", "origin", "flip", "box")
 _SOURCES = ("path", "paths", "glob", "analytic")
 _ANALYTIC_ONLY = ("shape", "steps", "blobs", "radius", "softness")
 _ANALYTIC_KEYS = {k: ("shape",) + v for k, v in {**ANALYTIC_FIELDS, **ANALYTIC_SERIES}.items()}
@@ -357,6 +363,12 @@ def _volumes(t: dict, base_dir: Path) -> list:
     if flip:
         axes = tuple({"x": 2, "y": 1, "z": 0}[a] for a in flip)  # data is [z, y, x]
         vols = [v.with_data(np.flip(v.data, axis=axes)) for v in vols]
+    box = t.get("box", "cells")
+    if box not in BOXES:
+        raise bad(_F, "[volume].box", box, f"one of {list(BOXES)}: the voxel cells (dvr, Mitsuba) "
+                                           "or the outer voxel centres (VTK, ParaView, Slicer)")
+    if box != "cells":
+        vols = [v.with_box(box) for v in vols]
     v0 = vols[0]
     for i, v in enumerate(vols[1:], 1):
         for what, a, b in (("shape [nz, ny, nx]", v.data.shape, v0.data.shape),

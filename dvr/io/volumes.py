@@ -371,5 +371,5 @@ def load_volume(path, *, value_range=None, spacing=None, origin=None) -> Volume:
 
 
 def save_vol(path, volume: Volume) -> None:
-    """Write the volume's raw grid as a Mitsuba ``.vol`` file with its box."""
-    write_vol(path, volume.data, volume.box_min, volume.box_max)
+    """Write the volume's raw grid as a Mitsuba ``.vol`` file with its cells' box."""
+    write_vol(path, volume.data, volume.cells_min, volume.cells_max)

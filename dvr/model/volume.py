@@ -2,9 +2,18 @@
 
 Conventions (``docs/theory.md`` section 2): ``data`` is indexed ``[z, y, x]`` with shape
 ``(nz, ny, nx)``; ``spacing`` and ``origin`` are in x, y, z order and world units; the
-world box is ``[origin, origin + (nx, ny, nz)·spacing]``; voxel centres sit at
-``origin + (i + ½)·spacing``. Raw values map per voxel to
-``s = clamp((v − lo)/(hi − lo), 0, 1)`` before trilinear interpolation.
+voxel cells span ``[origin, origin + (nx, ny, nz)·spacing]`` and the voxel centres sit at
+``origin + (i + ½)·spacing`` — whatever the box convention. The rendered box is
+
+- ``box = "cells"`` (dvr's and Mitsuba's default): the cells,
+  ``[origin, origin + n·spacing]``; the field is clamped (held constant) over the outer
+  half voxel;
+- ``box = "points"`` (VTK, ParaView, 3D Slicer): the outer voxel centres,
+  ``[origin + ½·spacing, origin + (n − ½)·spacing]``; nothing is extrapolated. VTK's
+  image-data ``Origin`` is the first voxel centre, ``origin + ½·spacing`` here.
+
+Raw values map per voxel to ``s = clamp((v − lo)/(hi − lo), 0, 1)`` before trilinear
+interpolation.
 """
 
 from __future__ import annotations
@@ -15,6 +24,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import bad, finite_array, positive_vec3
+
+#: the box conventions (module docstring)
+BOXES = ("cells", "points")
 
 
 @dataclass(frozen=True)
@@ -28,6 +40,7 @@ class Volume:
         value_range: ``(lo, hi)`` mapped to s = 0 and s = 1; default the data's min..max
             (a constant volume without a range maps every voxel to s = 0, with a warning).
         name: a label (the file's stem), not compared.
+        box: the rendered box, ``"cells"`` or ``"points"`` (module docstring).
 
     Files: :func:`dvr.io.load_volume` reads NRRD, ``.npy`` and Mitsuba ``.vol``.
     """
@@ -37,6 +50,7 @@ class Volume:
     origin: tuple = (0.0, 0.0, 0.0)
     value_range: tuple | None = None
     name: str = field(default="volume", compare=False)
+    box: str = "cells"
     #: device copies of the s grid made by the marcher (``dvr.march.device_grid``)
     cache: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -61,6 +75,13 @@ class Volume:
             if vr.shape != (2,) or not vr[1] > vr[0]:
                 raise bad(f, "value_range", self.value_range, "(lo, hi) with hi > lo")
             lo, hi = float(vr[0]), float(vr[1])
+        if self.box not in BOXES:
+            raise bad(f, "box", self.box, f"one of {list(BOXES)} (the voxel cells, or the outer "
+                                          "voxel centres as VTK/ParaView/Slicer)")
+        if self.box == "points" and min(d.shape) < 2:
+            raise bad(f, "box", self.box, f"'cells' for a volume with an axis of one voxel "
+                                          f"(shape [nz, ny, nx] = {list(d.shape)}): the 'points' "
+                                          "box spans the outer voxel centres, which needs >= 2 per axis")
         object.__setattr__(self, "data", np.ascontiguousarray(d))
         object.__setattr__(self, "spacing", tuple(float(v) for v in sp))
         object.__setattr__(self, "origin", tuple(float(v) for v in org))
@@ -73,12 +94,27 @@ class Volume:
         return (nx, ny, nz)
 
     @property
-    def box_min(self) -> np.ndarray:
+    def cells_min(self) -> np.ndarray:
+        """Low corner of the voxel cells, ``origin`` (float64 x, y, z)."""
         return np.asarray(self.origin, dtype=np.float64)
 
     @property
+    def cells_max(self) -> np.ndarray:
+        """High corner of the voxel cells, ``origin + n·spacing``."""
+        return self.cells_min + np.asarray(self.shape_xyz) * np.asarray(self.spacing)
+
+    @property
+    def box_min(self) -> np.ndarray:
+        """Low corner of the rendered box: the cells' (``box = "cells"``) or the first voxel
+        centre (``"points"``), world units."""
+        inset = 0.5 if self.box == "points" else 0.0
+        return self.cells_min + inset * np.asarray(self.spacing)
+
+    @property
     def box_max(self) -> np.ndarray:
-        return self.box_min + np.asarray(self.shape_xyz) * np.asarray(self.spacing)
+        """High corner of the rendered box (see :attr:`box_min`)."""
+        inset = 0.5 if self.box == "points" else 0.0
+        return self.cells_max - inset * np.asarray(self.spacing)
 
     @property
     def center(self) -> np.ndarray:
@@ -102,7 +138,11 @@ class Volume:
 
     def with_data(self, data) -> "Volume":
         """Same geometry and value range, other raw values."""
-        return Volume(data, self.spacing, self.origin, self.value_range, self.name)
+        return Volume(data, self.spacing, self.origin, self.value_range, self.name, box=self.box)
+
+    def with_box(self, box: str) -> "Volume":
+        """The same voxels rendered in the box convention ``box``."""
+        return Volume(self.data, self.spacing, self.origin, self.value_range, self.name, box=box)
 
     def histogram(self, bins: int = 64, weights=None) -> tuple[np.ndarray, np.ndarray]:
         """Histogram of s over [0, 1]: ``(counts, edges)``."""
@@ -116,7 +156,7 @@ def sample_trilinear_np(grid: np.ndarray, volume: Volume, points: np.ndarray) ->
     """
     p = np.asarray(points, dtype=np.float64)
     n = np.asarray(volume.shape_xyz)
-    u = (p - volume.box_min) / np.asarray(volume.spacing) - 0.5
+    u = (p - volume.cells_min) / np.asarray(volume.spacing) - 0.5
     u = np.clip(u, 0.0, n - 1)
     i0 = np.minimum(np.floor(u), np.maximum(n - 2, 0)).astype(np.int64)
     i1 = np.minimum(i0 + 1, n - 1)

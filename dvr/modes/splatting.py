@@ -89,7 +89,7 @@ def render_splats(volume: Volume, tf: TransferFunction, camera: Camera, *,
     order = range(n_a - 1, -1, -1) if camera.frame[0][a_ax] > 0 else range(n_a)
     comp = _Compositor(P)
     arr_axis = 2 - a_ax  # data is [z, y, x]
-    lo = volume.box_min
+    lo = volume.cells_min
     for k in order:
         sl = [slice(None)] * 3
         sl[arr_axis] = k

@@ -88,7 +88,7 @@ class _Problem:
         self.rays = Rays.from_cameras(self.cameras, volume, settings.jitter_seed)
         self.W = np.random.default_rng(seed).random((self.rays.count, 4)).astype(np.float32)
         self.step_length = volume.step_length(settings.step)
-        self.kw = dict(spacing=volume.spacing, origin=volume.origin,
+        self.kw = dict(spacing=volume.spacing, origin=volume.origin, box=volume.box,
                        step_length=self.step_length, background=settings.background,
                        jitter=self.rays.xi if settings.jitter_seed is not None else None,
                        early_termination=settings.early_termination)

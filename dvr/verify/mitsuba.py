@@ -282,7 +282,7 @@ def emission_grid(volume: Volume, tf: TransferFunction, upsample: int = 1) -> np
 
 
 def _grid_to_world(mi, volume: Volume):
-    lo, hi = volume.box_min, volume.box_max
+    lo, hi = volume.cells_min, volume.cells_max  # the grid fills the cells whatever the box
     return mi.ScalarTransform4f().translate(lo.tolist()).scale((hi - lo).tolist())
 
 
@@ -707,8 +707,8 @@ def write_mitsuba_scene(scene, out_dir, *, spp: int = 256, albedo: float = 0.0,
         bgs = {"volpath": (1.0, 1.0, 1.0), "dvr_emission": tuple(scene.settings.background)}
     paths = []
     kappa = kappa_grid(vol, tf, upsample)
-    write_vol(out / "sigma_t.vol", kappa, vol.box_min, vol.box_max)
-    write_vol(out / "emission.vol", emission_grid(vol, tf, upsample), vol.box_min, vol.box_max)
+    write_vol(out / "sigma_t.vol", kappa, vol.cells_min, vol.cells_max)
+    write_vol(out / "emission.vol", emission_grid(vol, tf, upsample), vol.cells_min, vol.cells_max)
     paths += [out / "sigma_t.vol", out / "emission.vol"]
     for name, integ in (("transmittance.xml", "volpath"), ("emission.xml", "dvr_emission")):
         d = mitsuba_scene_dict(vol, tf, cams[0], spp=spp, background=bgs[integ], upsample=upsample,

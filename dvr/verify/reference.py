@@ -267,13 +267,14 @@ def _march_ray(p0, d, L, xi, grid, emission, absorption, origin, spacing, delta,
     return C, T
 
 
-@partial(jax.jit, static_argnames=("max_steps", "chunk", "use_et"))
+@partial(jax.jit, static_argnames=("max_steps", "chunk", "use_et", "points"))
 def _render_core(grid, emission, absorption, origins, directions, xi, origin, spacing,
-                 delta, background, eps, *, max_steps, chunk, use_et):
+                 delta, background, eps, *, max_steps, chunk, use_et, points):
     dt = grid.dtype
     nz, ny, nx = grid.shape
-    box_min = origin
-    box_max = origin + jnp.asarray([nx, ny, nz], dt) * spacing
+    inset = 0.5 if points else 0.0  # box "points": the outer voxel centres
+    box_min = origin + inset * spacing
+    box_max = origin + (jnp.asarray([nx, ny, nz], dt) - inset) * spacing
     t_near, t_far = intersect_box(origins, directions, box_min, box_max)
     t_start = jnp.maximum(t_near, 0)
     hit = t_far > t_start  # NaN-safe: a NaN comparison is a miss
@@ -306,10 +307,12 @@ def _render_core(grid, emission, absorption, origins, directions, xi, origin, sp
 
 def render_rays(s_grid, emission, absorption, origins, directions, *, spacing, origin,
                 step_length, background=(0.0, 0.0, 0.0), jitter=None, early_termination=None,
-                max_steps=None, dtype=None, chunk_size=DEFAULT_CHUNK):
+                max_steps=None, dtype=None, chunk_size=DEFAULT_CHUNK, box="cells"):
     """Render rays through an s grid with the quadrature of ``docs/theory.md`` section 5.
 
-    Per ray: slab intersection with the box ``[origin, origin + (nx, ny, nz)·spacing]``;
+    Per ray: slab intersection with the box ``[origin, origin + (nx, ny, nz)·spacing]``
+    (``box = "cells"``) or ``[origin + ½·spacing, origin + (n − ½)·spacing]`` (``"points"``,
+    the outer voxel centres);
     ``t_start = max(t_near, 0)``; a miss (``t_far ≤ t_start``) gives the background with
     alpha 0. Boundaries ``b_0 = t_start``, ``b_i = min(t_start + (i − ξ)Δ, t_far)``
     (i ≥ 1); step i spans ``[b_i, b_{i+1}]``, length ``δ_i``, sample at the midpoint; steps
@@ -334,6 +337,7 @@ def render_rays(s_grid, emission, absorption, origins, directions, *, spacing, o
         dtype: computation dtype (default: the promoted floating dtype of s_grid,
             emission and absorption).
         chunk_size: rays per chunk (static; bounds reverse-mode memory).
+        box: ``"cells"`` or ``"points"`` (:class:`dvr.Volume`'s box conventions).
 
     Returns:
         ``(N, 4)`` RGBA of ``dtype``. Differentiable (``jax.grad``, ``jax.jvp``) w.r.t.
@@ -364,6 +368,8 @@ def render_rays(s_grid, emission, absorption, origins, directions, *, spacing, o
         xi = jnp.asarray(jitter, dt)
         if xi.shape != (N,):
             raise ValueError(f"render_rays(): jitter got shape {xi.shape}; valid: ({N},)")
+    if box not in ("cells", "points"):
+        raise ValueError(f"render_rays(): box got {box!r}; valid: 'cells' or 'points'")
     step_length = float(step_length)
     if not (math.isfinite(step_length) and step_length > 0):
         raise ValueError(f"render_rays(): step_length got {step_length}; valid: a world length > 0")
@@ -375,7 +381,7 @@ def render_rays(s_grid, emission, absorption, origins, directions, *, spacing, o
     bg = jnp.broadcast_to(jnp.asarray(background, dt), (3,))
     return _render_core(grid, q_k, k_k, o, d, xi, jnp.asarray(origin, dt), jnp.asarray(sp, dt),
                         jnp.asarray(step_length, dt), bg, eps, max_steps=int(max_steps),
-                        chunk=int(max(1, chunk_size)), use_et=use_et)
+                        chunk=int(max(1, chunk_size)), use_et=use_et, points=box == "points")
 
 
 def render(volume, tf, camera, *, step=0.5, background=(0.0, 0.0, 0.0), jitter=None,
@@ -398,5 +404,5 @@ def render(volume, tf, camera, *, step=0.5, background=(0.0, 0.0, 0.0), jitter=N
                       spacing=volume.spacing, origin=volume.origin,
                       step_length=volume.step_length(step), background=background,
                       jitter=jitter, early_termination=early_termination,
-                      max_steps=max_steps, dtype=dt)
+                      max_steps=max_steps, dtype=dt, box=volume.box)
     return np.asarray(out).reshape(camera.height_px, camera.width, 4)
