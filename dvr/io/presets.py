@@ -10,12 +10,37 @@ emission–absorption model of ``docs/theory.md`` by
 
 With ``emission_scale = 1`` a thick slab of constant c and κ converges to radiance c (its
 ``C = c·(1 − e^{−κL})``) and a slab of thickness u has colour ``α·c`` — VTK's compositing
-of one sample of opacity α and colour c. α = 1 is read as ``1 − 1e-6`` (κ = 13.8/u). The
-inverse (export) is ``α = 1 − e^{−κu}``, ``c = q/(emission_scale·κ)``. Emission where κ = 0
-has no ParaView equivalent: export interpolates c from the nearest knots with κ > 0 and
-the emission there is lost (re-import gives q = 0); ``emission_scale=None`` on export
-picks the smallest scale ≥ 1 that keeps every c ≤ 1 and records it in the preset
-(``"dvrEmissionScale"``, with ``"dvrUnitDistance"``), where import finds it again.
+of one sample of opacity α and colour c. α = 1 is read as ``1 − 1e-6`` (κ = 13.8/u).
+
+**Export** (:func:`to_paraview`, :func:`export_colors`) inverts it knot by knot:
+``α_k = 1 − e^{−κ_k u}`` (every knot, exactly) and ``c_k = q_k/(emission_scale·κ_k)``
+with ``emission_scale = 1`` — ParaView has no emission scale, so only scale 1 renders
+there as dvr does. Only *visible* knots set a colour: those with ``α_k ≥ alpha_floor``
+(default :data:`ALPHA_FLOOR` = 1e-3 per unit distance) and, when a mask is given (a fit's
+identifiability flags), flagged True. The colour of every other knot is interpolated
+linearly in s from the visible ones (constant beyond the first and last), so an air knot
+of κ = 2.5e-11 with a meaningless q/κ of 23 sets nothing. A visible colour above 1 cannot
+be shown by ParaView: it is clipped to 1. Each thing the export cannot carry is returned
+as a :class:`Loss` (:func:`export_colors`, :func:`write_paraview`): a clipped colour
+(knot, q/κ and the clipped value), emission at an invisible or κ = 0 knot that re-import
+would not give back (more than :data:`LOST_RTOL` of the TF's largest emission; at κ = 0
+there is no ParaView equivalent at all), and an opacity that saturates (α > ALPHA_MAX,
+re-read as κ = 13.8/u). Everything else comes back from :func:`from_paraview` with the
+same ``value_range`` and ``unit_distance`` to float precision. ``emission_scale`` other
+than 1 (a number, or ``"auto"``: the smallest scale ≥ 1 that keeps every visible colour
+≤ 1) is only for dvr-to-dvr round trips: it is recorded in the preset
+(``"dvrEmissionScale"``, with ``"dvrUnitDistance"``), where :func:`from_paraview` finds
+it again, and ParaView ignores both keys.
+
+**In ParaView** the preset's x positions are raw data values (``value_range``, the
+volume's ``Volume.value_range``). Apply it with *Choose Preset* (the colour map editor's
+heart-folder button) ▸ *Import* ▸ select it, tick **Use preset range** ▸ *Apply*: without
+that tick ParaView rescales the preset to the data range it computed, which differs
+unless the scene's ``[volume] range`` is the data's min..max. Then set the
+representation's **Scalar Opacity Unit Distance** (Properties panel, advanced, Volume
+Rendering) to the ``unit_distance`` of the export: ParaView's own default is computed from
+the data (its ``approximate_cell_length`` bounds domain: the bounding-box diagonal over
+the cube root of the number of cells), not the voxel spacing ``dvr export`` uses.
 
 **ParaView presets** (JSON, *File ▸ Save/Import Presets*): a list of objects with
 ``"Name"``, ``"ColorSpace"`` (``"RGB"``, ``"HSV"``, ``"Lab"``/``"CIELAB"``,
@@ -41,6 +66,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -49,8 +75,9 @@ from ..errors import bad
 from ..model import TransferFunction, check_knots
 from .files import atomic_write_bytes
 
-__all__ = ["from_paraview", "to_paraview", "write_paraview", "read_csv", "write_csv",
-           "opacity_to_kappa", "kappa_to_opacity", "eval_color", "eval_opacity"]
+__all__ = ["from_paraview", "to_paraview", "write_paraview", "export_colors", "Loss",
+           "ExportColors", "ALPHA_FLOOR", "read_csv", "write_csv", "opacity_to_kappa",
+           "kappa_to_opacity", "eval_color", "eval_opacity", "bake_points"]
 
 #: α = 1 is read as this (κ = −ln(1e-6)/u ≈ 13.8/u)
 ALPHA_MAX = 1.0 - 1e-6
@@ -292,29 +319,50 @@ def from_paraview(preset, *, name: str | None = None, knots: int = 256, value_ra
     es = _positive(f, "dvrEmissionScale" if emission_scale is None else "emission_scale",
                    doc.get("dvrEmissionScale", 1.0) if emission_scale is None else emission_scale,
                    "a number > 0")
+    if value_range is None and not rgb[-1, 0] > rgb[0, 0]:
+        raise bad(f, "RGBPoints", doc["RGBPoints"], "points spanning a range of x (x_last > x_0)")
+    op = doc.get("Points")
+    op = None if op is None else _rows(f, "Points", op, 4)
+    return bake_points(rgb, op, color_space=space, knots=knots, value_range=value_range,
+                       unit_distance=u, emission_scale=es, func=f)
+
+
+def bake_points(rgb, opacity, *, color_space: str = "RGB", knots: int = 256, value_range=None,
+                unit_distance: float = 1.0, emission_scale: float = 1.0,
+                func: str = "bake_points") -> TransferFunction:
+    """A :class:`TransferFunction` on ``knots`` uniform knots from colour rows ``rgb``
+    (P, 4) = ``(x, r, g, b)`` and opacity rows ``opacity`` (P', 4) = ``(x, α, midpoint,
+    sharpness)`` (P', 2 = ``(x, α)``: linear; None: the ramp α = s), x increasing: knot
+    s_k is read at ``x_k = lo + s_k·(hi − lo)`` (``value_range``, default the x range of
+    ``rgb``), colour in ``color_space``, then ``κ = −ln(1 − α)/u`` and
+    ``q = emission_scale·c·κ`` (module docstring)."""
+    knots = check_knots(func, "knots", knots)
+    rgb = np.asarray(rgb, dtype=np.float64)
     if value_range is None:
         lo, hi = rgb[0, 0], rgb[-1, 0]
+        if not hi > lo:
+            raise bad(func, "rgb", rgb, "colour points spanning a range of x (x_last > x_0)")
     else:
-        vr = np.asarray(value_range, dtype=np.float64)
-        if vr.shape != (2,) or not vr[1] > vr[0]:
-            raise bad(f, "value_range", value_range, "(lo, hi) with hi > lo")
-        lo, hi = vr
-    if not hi > lo:
-        raise bad(f, "RGBPoints", doc["RGBPoints"], "points spanning a range of x (x_last > x_0)")
+        lo, hi = _value_range(func, value_range)
     s = np.linspace(0.0, 1.0, knots)
     x = lo + s * (hi - lo)
-    color = eval_color(rgb, x, space)
-    if "Points" in doc and doc["Points"] is not None:
-        alpha = eval_opacity(_rows(f, "Points", doc["Points"], 4), x)
-    else:
+    color = eval_color(rgb, x, color_space)
+    if opacity is None:
         alpha = s.copy()  # ParaView's default opacity ramp
+    else:
+        op = np.asarray(opacity, dtype=np.float64)
+        if op.ndim == 2 and op.shape[1] == 2:
+            op = np.column_stack([op, np.full(len(op), 0.5), np.zeros(len(op))])
+        alpha = eval_opacity(op, x)
     if np.any(alpha < 0) or np.any(alpha > 1):
-        raise bad(f, "Points", doc.get("Points"), "opacities within [0, 1]")
-    kappa = opacity_to_kappa(alpha, u)
-    return TransferFunction(es * color * kappa[:, None], kappa)
+        raise bad(func, "opacity", opacity, "opacities within [0, 1]")
+    kappa = opacity_to_kappa(alpha, unit_distance)
+    return TransferFunction(emission_scale * color * kappa[:, None], kappa)
 
 
 def _colors_of(tf: TransferFunction, scale: float) -> np.ndarray:
+    """CSV colour columns: ``q/(scale·κ)`` where κ > 0, interpolated in s elsewhere (no
+    clipping, no visibility floor: a CSV can hold any colour)."""
     k = tf.absorption
     pos = k > 0
     c = np.zeros_like(tf.emission)
@@ -327,41 +375,169 @@ def _colors_of(tf: TransferFunction, scale: float) -> np.ndarray:
     return c
 
 
-def to_paraview(tf: TransferFunction, *, name: str = "dvr", value_range=(0.0, 1.0),
-                unit_distance: float = 1.0, emission_scale: float | None = None) -> dict:
-    """A ParaView preset dict (RGB colour space, one point per knot) for ``tf``; x runs
-    over ``value_range``. Module docstring for the unit mapping and what is lost."""
-    f = "to_paraview"
+#: a knot whose opacity per unit distance α = 1 − e^{−κu} is below this sets no colour
+ALPHA_FLOOR = 1e-3
+#: emission lost at a knot is reported when above this fraction of the TF's largest q
+LOST_RTOL = 1e-3
+
+
+@dataclass(frozen=True)
+class Loss:
+    """One thing an export cannot carry (module docstring): ``kind`` is ``"clipped"`` (a
+    visible colour q/κ > 1, ``amount`` its largest channel), ``"emission"`` (emission at
+    an invisible or κ = 0 knot that re-import does not give back, ``amount`` the largest
+    channel of |q − q_back| per world unit) or ``"opaque"`` (α > ALPHA_MAX, ``amount``
+    κu); ``knot`` its index, ``s`` its position, ``text`` one line saying it."""
+
+    knot: int
+    s: float
+    kind: str
+    amount: float
+    text: str
+
+    def __str__(self) -> str:
+        return self.text
+
+
+@dataclass(frozen=True)
+class ExportColors:
+    """What :func:`export_colors` gives: ``color`` (R, 3) in [0, 1], ``alpha`` (R,) per
+    ``unit_distance``, ``visible`` (R,) the knots that set a colour, ``emission_scale``
+    used, ``losses`` (a list of :class:`Loss`)."""
+
+    color: np.ndarray
+    alpha: np.ndarray
+    visible: np.ndarray
+    emission_scale: float
+    losses: list
+
+
+def _fmt(v) -> str:
+    return "(" + ", ".join(f"{float(x):.4g}" for x in np.atleast_1d(v)) + ")"
+
+
+def export_colors(tf: TransferFunction, *, unit_distance: float = 1.0, emission_scale=1.0,
+                  visible=None, alpha_floor: float = ALPHA_FLOOR, value_range=None,
+                  func: str = "export_colors") -> ExportColors:
+    """ParaView/Slicer colours and opacities of ``tf``'s knots, and what is lost.
+
+    ``α_k = 1 − e^{−κ_k u}`` (u = ``unit_distance``, world units); knot k is visible when
+    ``α_k ≥ alpha_floor`` and ``visible[k]`` (an (R,) boolean mask, e.g. a fit's
+    identifiability flags; None: all); a visible knot's colour is
+    ``min(q_k/(emission_scale·κ_k), 1)``, every other knot's is interpolated linearly in
+    s from the visible ones (if none is visible, from the knots with κ > 0).
+    ``emission_scale``: a number > 0 (1: what ParaView and Slicer render) or ``"auto"``
+    (the smallest scale ≥ 1 that clips nothing). ``value_range`` (lo, hi) only adds raw
+    values to the loss texts; ``func`` names the caller in error messages."""
+    f = func
     if not isinstance(tf, TransferFunction):
         raise bad(f, "tf", tf, "a dvr.TransferFunction")
-    if not (np.isfinite(unit_distance) and unit_distance > 0):
-        raise bad(f, "unit_distance", unit_distance, "a distance > 0 in world units")
-    vr = np.asarray(value_range, dtype=np.float64)
-    if vr.shape != (2,) or not vr[1] > vr[0]:
-        raise bad(f, "value_range", value_range, "(lo, hi) with hi > lo")
-    if emission_scale is None:
-        c1 = _colors_of(tf, 1.0)
-        emission_scale = max(1.0, float(c1.max()) if c1.size else 1.0)
-    elif not (np.isfinite(emission_scale) and emission_scale > 0):
-        raise bad(f, "emission_scale", emission_scale, "None (automatic) or a number > 0")
-    c = _colors_of(tf, emission_scale)
-    if c.max() > 1 + 1e-9:
-        raise bad(f, "emission_scale", emission_scale,
-                  f"a scale >= {c.max() * emission_scale:.6g} (colours q/(scale·κ) must be <= 1)")
-    c = np.clip(c, 0.0, 1.0)
+    u = _positive(f, "unit_distance", unit_distance, "a distance > 0 in world units")
+    if isinstance(alpha_floor, bool) or not isinstance(alpha_floor, (int, float)) or not (
+            0 <= alpha_floor < 1):
+        raise bad(f, "alpha_floor", alpha_floor, "an opacity in [0, 1)")
+    R = tf.knots
+    mask = np.ones(R, bool)
+    if visible is not None:
+        mask = np.asarray(visible)
+        if mask.shape != (R,) or mask.dtype != bool:
+            raise bad(f, "visible", visible, f"None or {R} booleans (one per knot)")
+    k, q, s = tf.absorption, tf.emission, tf.positions
+    alpha = kappa_to_opacity(k, u)
+    vis = mask & (alpha >= alpha_floor) & (k > 0)
+    setters = vis if vis.any() else (k > 0)
+    raw = np.zeros_like(q)
+    raw[setters] = q[setters] / k[setters][:, None]
+    if isinstance(emission_scale, str) and emission_scale == "auto":
+        es = max(1.0, float(raw[vis].max()) if vis.any() else 1.0)
+    else:
+        es = _positive(f, "emission_scale", emission_scale, "'auto' or a number > 0")
+    raw /= es
+    c = np.zeros_like(q)
+    if setters.any():
+        c[setters] = np.clip(raw[setters], 0.0, 1.0)
+        for ch in range(3):
+            c[~setters, ch] = np.interp(s[~setters], s[setters], c[setters, ch])
+
+    def where(j):
+        at = f"knot {j} (s = {s[j]:.4g}"
+        if value_range is not None:
+            lo, hi = map(float, value_range)
+            at += f", value {lo + s[j] * (hi - lo):.6g}"
+        return at + ")"
+
+    losses = []
+    for j in np.nonzero(setters & (raw.max(axis=1, initial=0.0) > 1.0 + 1e-12))[0]:
+        losses.append(Loss(int(j), float(s[j]), "clipped", float(raw[j].max()),
+                           f"{where(j)}: colour q/κ = {_fmt(raw[j])} > 1, clipped to "
+                           f"{_fmt(c[j])} (ParaView and Slicer show colours in [0, 1] only)"))
+    back = es * c * k[:, None]  # what re-import gives at each knot
+    tol = LOST_RTOL * float(q.max(initial=0.0))
+    for j in np.nonzero(~setters)[0]:
+        d = float(np.abs(q[j] - back[j]).max())
+        if d > tol and d > 0:
+            why = ("emission at κ = 0 has no ParaView/Slicer equivalent" if k[j] == 0 else
+                   f"the knot is not visible (α = {alpha[j]:.3g} per unit distance"
+                   + (", not identifiable" if not mask[j] else "") + f"): its colour is "
+                   f"interpolated, {_fmt(c[j])}")
+            losses.append(Loss(int(j), float(s[j]), "emission", d,
+                               f"{where(j)}: emission q = {_fmt(q[j])} per world unit is lost "
+                               f"(re-import gives {_fmt(back[j])}): {why}"))
+    for j in np.nonzero(alpha > ALPHA_MAX)[0]:
+        losses.append(Loss(int(j), float(s[j]), "opaque", float(k[j] * u),
+                           f"{where(j)}: κu = {k[j] * u:.4g} saturates the opacity (α = 1); "
+                           f"re-import gives κ = {-np.log1p(-ALPHA_MAX) / u:.4g} per world unit"))
+    losses.sort(key=lambda e: e.knot)
+    return ExportColors(c, np.minimum(alpha, 1.0), vis, es, losses)
+
+
+def to_paraview(tf: TransferFunction, *, name: str = "dvr", value_range=(0.0, 1.0),
+                unit_distance: float = 1.0, emission_scale=1.0, visible=None,
+                alpha_floor: float = ALPHA_FLOOR) -> dict:
+    """A ParaView preset dict (RGB colour space, one RGB and one opacity point per knot at
+    the raw values ``x_k = lo + s_k·(hi − lo)`` of ``value_range``); colours and
+    opacities per ``unit_distance`` by :func:`export_colors` (module docstring: what is
+    lost, what to click in ParaView). :func:`write_paraview` also returns the losses."""
+    return _paraview_doc(tf, name, value_range, unit_distance, emission_scale, visible,
+                         alpha_floor)[0]
+
+
+def _value_range(func, value_range) -> np.ndarray:
+    try:
+        vr = np.asarray(value_range, dtype=np.float64)
+    except (TypeError, ValueError):
+        vr = None
+    if vr is None or vr.shape != (2,) or not np.all(np.isfinite(vr)) or not vr[1] > vr[0]:
+        raise bad(func, "value_range", value_range, "(lo, hi) raw data values with hi > lo")
+    return vr
+
+
+def _paraview_doc(tf, name, value_range, unit_distance, emission_scale, visible, alpha_floor,
+                  f="to_paraview"):
+    if not isinstance(tf, TransferFunction):
+        raise bad(f, "tf", tf, "a dvr.TransferFunction")
+    vr = _value_range(f, value_range)
+    ex = export_colors(tf, unit_distance=unit_distance, emission_scale=emission_scale,
+                       visible=visible, alpha_floor=alpha_floor, value_range=vr, func=f)
     x = vr[0] + tf.positions * (vr[1] - vr[0])
-    alpha = kappa_to_opacity(tf.absorption, unit_distance)
-    rgb_points = np.column_stack([x, c]).ravel()
-    op_points = np.column_stack([x, alpha, np.full_like(x, 0.5), np.zeros_like(x)]).ravel()
-    return {"Name": str(name), "ColorSpace": "RGB",
-            "RGBPoints": [float(v) for v in rgb_points],
-            "Points": [float(v) for v in op_points],
-            "dvrUnitDistance": float(unit_distance), "dvrEmissionScale": float(emission_scale)}
+    rgb_points = np.column_stack([x, ex.color]).ravel()
+    op_points = np.column_stack([x, ex.alpha, np.full_like(x, 0.5), np.zeros_like(x)]).ravel()
+    doc = {"Name": str(name), "ColorSpace": "RGB",
+           "RGBPoints": [float(v) for v in rgb_points],
+           "Points": [float(v) for v in op_points],
+           "dvrUnitDistance": float(unit_distance), "dvrEmissionScale": float(ex.emission_scale)}
+    return doc, ex.losses
 
 
-def write_paraview(path, tf: TransferFunction, **kw) -> None:
-    """Write ``[to_paraview(tf, **kw)]`` as a JSON preset file (ParaView: Import Presets)."""
-    atomic_write_bytes(path, json.dumps([to_paraview(tf, **kw)], indent=1).encode())
+def write_paraview(path, tf: TransferFunction, *, name: str = "dvr", value_range=(0.0, 1.0),
+                   unit_distance: float = 1.0, emission_scale=1.0, visible=None,
+                   alpha_floor: float = ALPHA_FLOOR) -> list:
+    """Write ``[to_paraview(tf, …)]`` as a JSON preset file (ParaView: Choose Preset ▸
+    Import), atomically; returns the list of :class:`Loss` (what the preset cannot carry)."""
+    doc, losses = _paraview_doc(tf, name, value_range, unit_distance, emission_scale, visible,
+                                alpha_floor, "write_paraview")
+    atomic_write_bytes(path, json.dumps([doc], indent=1).encode())
+    return losses
 
 
 # ---------------------------------------------------------------------------------------
@@ -436,8 +612,9 @@ def write_csv(path, tf: TransferFunction, *, columns: str = "emission",
     if columns == "emission":
         head, body = "s,q_r,q_g,q_b,kappa", np.column_stack([s, tf.emission, tf.absorption])
     else:
-        pv = to_paraview(tf, unit_distance=unit_distance, emission_scale=emission_scale)
-        c = np.asarray(pv["RGBPoints"]).reshape(-1, 4)[:, 1:]
+        if not (np.isfinite(emission_scale) and emission_scale > 0):
+            raise bad(f, "emission_scale", emission_scale, "a number > 0")
+        c = _colors_of(tf, float(emission_scale))
         if columns == "opacity":
             head = "s,r,g,b,opacity"
             body = np.column_stack([s, c, kappa_to_opacity(tf.absorption, unit_distance)])

@@ -87,11 +87,15 @@ def test_piecewise_function_midpoint_and_sharpness():
 
 
 def test_tf_to_preset_to_tf_round_trip(tmp_path):
-    tf = _random_tf(scale=2.5)  # colours up to 2.5: export picks emission scale 2.5-ish
+    """dvr-to-dvr with the opt-in emission scale "auto": colours up to 2.5 are kept by a
+    scale of about 2.5 recorded in the file, and the TF comes back exactly."""
+    tf = _random_tf(scale=2.5)
     path = tmp_path / "preset.json"
-    write_paraview(path, tf, name="rt", unit_distance=3.0)
+    lost = write_paraview(path, tf, name="rt", unit_distance=3.0, emission_scale="auto")
     doc = json.loads(path.read_text())
-    assert doc[0]["Name"] == "rt" and doc[0]["dvrEmissionScale"] > 1
+    raw = (tf.emission / tf.absorption[:, None]).max()
+    assert doc[0]["Name"] == "rt" and doc[0]["dvrEmissionScale"] == pytest.approx(raw, rel=1e-12)
+    assert lost == []
     back = from_paraview(path, knots=tf.knots)  # scale and unit distance from the file
     e = max(np.abs(back.emission - tf.emission).max(),
             np.abs(back.absorption - tf.absorption).max())
@@ -101,8 +105,12 @@ def test_tf_to_preset_to_tf_round_trip(tmp_path):
     assert from_paraview(path, name="rt", knots=tf.knots).knots == tf.knots
     with pytest.raises(ValueError, match="parameter 'name'"):
         from_paraview(path, name="nope")
-    with pytest.raises(ValueError, match="parameter 'emission_scale'"):
-        to_paraview(tf, emission_scale=1.0)
+    with pytest.raises(ValueError, match="to_paraview.*parameter 'emission_scale'"):
+        to_paraview(tf, emission_scale=0.0)
+    # the default, scale 1 (what ParaView renders): colours above 1 are clipped and reported
+    pv = to_paraview(tf, unit_distance=3.0)
+    assert pv["dvrEmissionScale"] == 1.0 and max(pv["RGBPoints"][1::4] + pv["RGBPoints"][2::4]
+                                                 + pv["RGBPoints"][3::4]) == 1.0
 
 
 def test_preset_to_tf_to_preset_round_trip():
