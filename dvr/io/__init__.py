@@ -6,25 +6,29 @@
 - ``volumes.py`` — NRRD, ``.npy`` and Mitsuba ``.vol`` (:func:`load_volume`);
 - ``transfers.py`` — TOML, ParaView JSON and CSV transfer functions
   (:func:`load_transfer`, :func:`save_transfer`); ``presets.py`` the ParaView/CSV
-  conversions;
+  conversions (export with what is lost: :func:`export_colors`); ``slicer.py`` 3D Slicer
+  volume properties (``.vp``, ``presets.xml``: :func:`read_slicer_preset`,
+  :func:`write_vp`);
 - ``scene.py`` — scene files (:func:`load_scene`, :class:`Scene`).
 """
 
 from .files import as_path, atomic_path, atomic_write_bytes, existing_file
 from .images import (auto_exposure, read_exr, read_exr_channels, srgb_encode, tonemap, write_exr,
                      write_png)
-from .presets import (from_paraview, kappa_to_opacity, opacity_to_kappa, read_csv, to_paraview,
-                      write_csv, write_paraview)
+from .presets import (Loss, export_colors, from_paraview, kappa_to_opacity, opacity_to_kappa,
+                      read_csv, to_paraview, write_csv, write_paraview)
+from .slicer import SlicerProperty, read_slicer_preset, read_vp, to_slicer, write_vp
 from .scene import Scene, load_scene, read_scene_doc, save_scene, scene_from_dict
 from .transfers import TRANSFER_SUFFIXES, load_transfer, read_toml, save_transfer
 from .volumes import (VOLUME_SUFFIXES, load_volume, read_npy, read_nrrd, read_vol, read_volume_file,
                       save_vol, write_vol)
 
-__all__ = ["Scene", "TRANSFER_SUFFIXES", "VOLUME_SUFFIXES", "as_path", "atomic_path",
-           "atomic_write_bytes", "auto_exposure", "existing_file", "from_paraview",
-           "kappa_to_opacity", "load_scene", "load_transfer", "load_volume",
-           "opacity_to_kappa", "read_csv", "read_exr", "read_exr_channels", "read_npy",
-           "read_nrrd", "read_scene_doc", "read_toml", "read_vol", "read_volume_file",
-           "save_scene", "save_transfer", "save_vol", "scene_from_dict", "srgb_encode",
-           "to_paraview", "tonemap", "write_csv", "write_exr", "write_paraview", "write_png",
-           "write_vol"]
+__all__ = ["Loss", "Scene", "SlicerProperty", "TRANSFER_SUFFIXES", "VOLUME_SUFFIXES", "as_path",
+           "atomic_path", "atomic_write_bytes", "auto_exposure", "existing_file",
+           "export_colors", "from_paraview", "kappa_to_opacity", "load_scene", "load_transfer",
+           "load_volume", "opacity_to_kappa", "read_csv", "read_exr", "read_exr_channels",
+           "read_npy", "read_nrrd", "read_scene_doc", "read_slicer_preset", "read_toml",
+           "read_vol", "read_volume_file", "read_vp", "save_scene", "save_transfer",
+           "save_vol", "scene_from_dict", "srgb_encode", "to_paraview", "to_slicer",
+           "tonemap", "write_csv", "write_exr", "write_paraview", "write_png", "write_vol",
+           "write_vp"]
