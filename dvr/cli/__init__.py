@@ -23,6 +23,7 @@ COMMANDS = {
     "mitsuba-scene": ("dvr.cli.mitsuba_scene", "export a scene as a Mitsuba 3 scene (XML + .vol grids)"),
     "report": ("fit.report_cli", "rebuild a fit's report.html from its run folder"),
     "sweep": ("fit.sweep_cli", "independent fits over a grid of dvr fit options, with a summary table"),
+    "export": ("dvr.cli.export", "a fit's transfer function as a ParaView preset, 3D Slicer .vp or CSV"),
 }
 
 
