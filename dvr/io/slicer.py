@@ -239,7 +239,7 @@ def read_slicer_preset(name_or_file, *, name: str | None = None) -> SlicerProper
     return _from_xml(f, els[names.index(name)])
 
 
-def to_slicer(tf: TransferFunction, *, value_range, name: str = "dvr",
+def to_slicer(tf: TransferFunction, *, value_range=(0.0, 1.0), name: str = "dvr",
               unit_distance: float = SLICER_UNIT_DISTANCE, emission_scale=1.0, visible=None,
               alpha_floor: float = ALPHA_FLOOR) -> tuple[SlicerProperty, list]:
     """The :class:`SlicerProperty` of ``tf`` (one opacity and one colour point per knot, at

@@ -166,3 +166,25 @@ def test_slicer_ct_bone_is_the_file_s_numbers(tmp_path):
     with pytest.raises(FileNotFoundError):
         read_vp(tmp_path / "missing.vp")
     assert isinstance(p, SlicerProperty)
+
+
+def test_the_reimported_preset_renders_as_the_fit():
+    """What ParaView shows (the preset read back at emission scale 1, as ParaView ignores
+    dvrEmissionScale) renders like the TF itself: only the air knot's emission, 23·2.5e-11
+    per world unit, is lost. The old export (scale 23 from the air knot) was 23× darker."""
+    k = np.array([2.5e-11, 0.02, 0.3, 0.8])
+    c = np.array([[23.0] * 3, [0.9, 0.5, 0.2], [0.4, 0.8, 0.6], [1.0, 0.9, 0.7]])
+    tf = dvr.TransferFunction(c * k[:, None], k)
+    data = np.linspace(0.0, 1.0, 6 ** 3).reshape(6, 6, 6).astype(np.float32)
+    vol = dvr.Volume(data, spacing=(1.0, 1.0, 1.0), value_range=(0.0, 1.0))
+    cam = dvr.Camera((3.0, -12.0, 3.0), (3.0, 3.0, 3.0), width=4, height_px=4,
+                     projection="orthographic", height=5.0)
+    u = 1.0
+    back = from_paraview(to_paraview(tf, unit_distance=u), knots=tf.knots, unit_distance=u,
+                         emission_scale=1.0)
+    img, img_back = dvr.render(vol, tf, cam, step=0.25), dvr.render(vol, back, cam, step=0.25)
+    d = np.abs(img_back - img).max()
+    print(f"fit vs re-imported preset: max |ΔRGBA| {d:.1e} (image peak {img[..., :3].max():.3f})")
+    assert img[..., :3].max() > 0.1 and d < 1e-6
+    old = dvr.TransferFunction(tf.emission / 23.0, tf.absorption)  # the old export, in ParaView
+    assert np.abs(dvr.render(vol, old, cam, step=0.25)[..., :3] - img[..., :3]).max() > 0.05
