@@ -4,6 +4,7 @@
 - ``images.py`` — OpenEXR (:func:`read_exr`, :func:`write_exr`), PNG (:func:`write_png`)
   and tone mapping;
 - ``volumes.py`` — NRRD, ``.npy`` and Mitsuba ``.vol`` (:func:`load_volume`);
+  ``vtkfiles.py`` VTK image data (``.vti``, legacy ``.vtk``) and the lazy VTK import;
 - ``transfers.py`` — TOML, ParaView JSON and CSV transfer functions
   (:func:`load_transfer`, :func:`save_transfer`); ``presets.py`` the ParaView/CSV
   conversions;
@@ -19,12 +20,14 @@ from .scene import Scene, load_scene, read_scene_doc, save_scene, scene_from_dic
 from .transfers import TRANSFER_SUFFIXES, load_transfer, read_toml, save_transfer
 from .volumes import (VOLUME_SUFFIXES, load_volume, read_npy, read_nrrd, read_vol, read_volume_file,
                       save_vol, write_vol)
+from .vtkfiles import import_vtk, read_vti, read_vtk_legacy
 
 __all__ = ["Scene", "TRANSFER_SUFFIXES", "VOLUME_SUFFIXES", "as_path", "atomic_path",
-           "atomic_write_bytes", "auto_exposure", "existing_file", "from_paraview",
+           "atomic_write_bytes", "auto_exposure", "existing_file", "from_paraview", "import_vtk",
            "kappa_to_opacity", "load_scene", "load_transfer", "load_volume",
            "opacity_to_kappa", "read_csv", "read_exr", "read_exr_channels", "read_npy",
-           "read_nrrd", "read_scene_doc", "read_toml", "read_vol", "read_volume_file",
+           "read_nrrd", "read_scene_doc", "read_toml", "read_vol", "read_volume_file", "read_vti",
+           "read_vtk_legacy",
            "save_scene", "save_transfer", "save_vol", "scene_from_dict", "srgb_encode",
            "to_paraview", "tonemap", "write_csv", "write_exr", "write_paraview", "write_png",
            "write_vol"]

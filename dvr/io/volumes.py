@@ -1,4 +1,5 @@
-"""Volume files: NRRD (``.nrrd``/``.nhdr``), NumPy ``.npy`` and Mitsuba ``.vol``.
+"""Volume files: NRRD (``.nrrd``/``.nhdr``), NumPy ``.npy``, Mitsuba ``.vol`` and VTK
+image data (``.vti``, legacy ``.vtk``: :mod:`dvr.io.vtkfiles`).
 
 Volumes are float32 arrays ``(nz, ny, nx)`` indexed ``[z, y, x]``; spacing and origin are
 tuples in x, y, z order and world units; ``origin`` is the low corner of the world box
@@ -24,7 +25,7 @@ from .files import as_path, atomic_path, existing_file
 __all__ = ["VOLUME_SUFFIXES", "load_volume", "save_vol", "read_volume_file", "read_nrrd",
            "read_npy", "write_vol", "read_vol"]
 
-VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".npy", ".vol")
+VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".npy", ".vol", ".vti", ".vtk")
 
 #: what the NRRD and NumPy readers raise on a file that is not what its suffix says
 _READ_ERRORS = (ValueError, TypeError, KeyError, IndexError, EOFError, OSError, zlib.error,
@@ -326,7 +327,11 @@ def read_volume_file(path) -> tuple:
 
     Suffixes: ``.nrrd``/``.nhdr`` (:func:`read_nrrd`), ``.npy`` (:func:`read_npy`), ``.vol``
     (Mitsuba grid, :func:`read_vol`; spacing ``(box_max − box_min)/(nx, ny, nz)``, origin
-    ``box_min``; one channel only).
+    ``box_min``; one channel only), ``.vti`` and legacy ``.vtk`` structured points (VTK
+    image data, :func:`dvr.io.vtkfiles.read_vti` / ``read_vtk_legacy``, needs the ``vtk``
+    extra; VTK's Origin is the first voxel *centre*, so the origin returned is
+    ``Origin − ½·spacing``). ParaView and 3D Slicer render such a volume in the
+    ``"points"`` box: set ``[volume] box = "points"`` in a scene to see what they see.
 
     Returns ``(data, spacing, origin)``: ``data`` float32 ``(nz, ny, nx)`` indexed
     ``[z, y, x]`` (values not checked for NaN here: ``Volume`` does that), ``spacing``
@@ -346,6 +351,11 @@ def read_volume_file(path) -> tuple:
         return read_nrrd(p)
     if suffix == ".npy":
         return read_npy(p)
+    if suffix in (".vti", ".vtk"):
+        from .vtkfiles import read_vti, read_vtk_legacy
+
+        data, sp, org = (read_vti if suffix == ".vti" else read_vtk_legacy)(p)
+        return _volume_array(f, path, data), sp, org
     data, lo, hi = read_vol(p, squeeze=False)
     if data.shape[3] != 1:
         raise bad(f, "path", str(path), f"a one-channel .vol grid (the file has {data.shape[3]} "
@@ -357,11 +367,13 @@ def read_volume_file(path) -> tuple:
 
 
 def load_volume(path, *, value_range=None, spacing=None, origin=None) -> Volume:
-    """Load NRRD (``.nrrd``/``.nhdr``), NumPy ``.npy`` or Mitsuba ``.vol`` as a
-    :class:`dvr.Volume` named after the file.
+    """Load NRRD (``.nrrd``/``.nhdr``), NumPy ``.npy``, Mitsuba ``.vol`` or VTK image data
+    (``.vti``, legacy ``.vtk``) as a :class:`dvr.Volume` named after the file.
 
     Spacing and origin come from the file where it has them (NRRD ``space directions``
-    and ``space origin``; ``.vol`` bounding box) and can be overridden."""
+    and ``space origin``; ``.vol`` bounding box; VTK ``Spacing`` and ``Origin − ½·spacing``)
+    and can be overridden. The box is dvr's ``"cells"`` (pass ``.with_box("points")`` for
+    VTK's)."""
     p = Path(path)
     if not p.is_file():
         raise bad("load_volume", "path", str(path), "an existing volume file", FileNotFoundError)

@@ -42,7 +42,8 @@ class Volume:
         name: a label (the file's stem), not compared.
         box: the rendered box, ``"cells"`` or ``"points"`` (module docstring).
 
-    Files: :func:`dvr.io.load_volume` reads NRRD, ``.npy`` and Mitsuba ``.vol``.
+    Files: :func:`dvr.io.load_volume` reads NRRD, ``.npy``, Mitsuba ``.vol`` and VTK
+    ``.vti``/``.vtk`` image data.
     """
 
     data: np.ndarray
