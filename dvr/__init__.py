@@ -16,8 +16,8 @@ Layers (each imports only the ones above it in this list):
   Mitsuba cross-check;
 - ``fit`` (a package of its own), then ``dvr.cli``.
 
-The names below are the public API; those that need JAX or Mitsuba are imported on
-first use.
+The names below are the public API; those that need JAX, Mitsuba or VTK are
+imported on first use.
 """
 
 from importlib import import_module
@@ -38,6 +38,8 @@ _LAZY = {
     "preintegrate": "dvr.modes.preintegration",
     "DrjitRenderer": "dvr.jax", "jax_render_vjp": "dvr.jax", "jax_render_jvp": "dvr.jax",
     "gradcheck": "dvr.verify.gradcheck",
+    "render_vtk": "dvr.verify.vtk", "render_matched": "dvr.verify.vtk",
+    "read_vti": "dvr.io", "read_vtk_legacy": "dvr.io",
 }
 
 
