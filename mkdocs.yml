@@ -38,6 +38,7 @@ nav:
       - Cross-check with Mitsuba 3: tutorial_crosscheck.md
   - Reference:
       - Scene files: scenes.md
+      - "dvr and VTK: the mapping": vtk.md
       - Fitting: fitting.md
       - Scaling out (Ray, series, sweeps): scaling.md
       - Inverse rendering from Python: inverse_rendering.md
