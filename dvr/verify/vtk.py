@@ -312,7 +312,7 @@ def vtk_rays(cameras, volume: Volume, sample_distance: float) -> Rays:
     ``[t_in + d/2, t_in + (n + ½)·d]`` with ``n = max(⌊(t_out − t_in)/d⌋, 1)`` samples
     (VTK always takes its first sample; beyond the box both clamp to the edge value)."""
     cams, _ = cameras_list("vtk_rays", cameras)
-    vol = volume.with_box("points")
+    vol, _ = matched_settings(volume, sample_distance)  # checks volume and sample_distance
     d = float(sample_distance)
     rays = Rays.from_cameras(cams, vol)
     hit = rays.hit
@@ -327,6 +327,8 @@ def render_matched(volume: Volume, tf: TransferFunction, cameras, *, sample_dist
                    background=(0.0, 0.0, 0.0)) -> list:
     """dvr's images (float32 ``(H, W, 4)``, one per camera) at VTK's conventions:
     :func:`matched_settings` and the sample placement of :func:`vtk_rays`."""
+    if not isinstance(tf, TransferFunction):
+        raise bad("render_matched", "tf", tf, "a dvr.TransferFunction")
     cams, _ = cameras_list("render_matched", cameras)
     vol, st = matched_settings(volume, sample_distance, background=background)
     rays = vtk_rays(cams, vol, sample_distance)

@@ -53,6 +53,27 @@ def test_every_shipped_scene_matches_vtk_gpu(path):
         assert np.abs(a - b).max() <= 4 / 255  # 8-bit rounding and VTK's tables
 
 
+def test_vtk_takes_floor_length_over_d_samples():
+    """Closed form: a constant field along x (κ per world unit, points box of length
+    L = 31) seen straight down x; VTK's samples t_in + k·d, k = 1..⌊L/d⌋, give
+    A = 1 − e^{−κ·d·⌊L/d⌋}. With d = 1.1, one sample more or fewer moves A by three 8-bit
+    levels; dvr on ``vtk_rays`` takes exactly those samples."""
+    vol = dvr.Volume(np.ones((16, 16, 32), np.float32), value_range=(0.0, 2.0))
+    kap, d = 0.02, 1.1
+    tf = dvr.TransferFunction(np.array([[kap] * 3, [kap] * 3]), np.array([kap, kap]))
+    cam = dvr.Camera((-60.0, 8.0, 8.0), (16.0, 8.0, 8.0), (0, 0, 1), 12, 12, "orthographic",
+                     height=10.0)
+    n = np.floor(31 / d)
+    want = 1 - np.exp(-kap * d * n)
+    rays = V.vtk_rays([cam], vol, d)
+    assert np.allclose(rays.t_far - rays.t_start, n * d)
+    a = V.render_vtk(vol, tf, [cam], sample_distance=d)[0]
+    b = V.render_matched(vol, tf, [cam], sample_distance=d)[0]
+    assert np.abs(a[..., 3] - want).max() <= 1.01 / 255
+    assert np.abs(b[..., 3] - want).max() <= 1e-5
+    assert np.abs(a[..., :3] - want).max() <= 1.01 / 255  # c = q/κ = 1: RGB = A
+
+
 def test_the_conventions_matter():
     """On the chest CT (data at the faces), dvr's default box or its own sample placement
     is clearly further from VTK than the matched render: the test above could fail."""
