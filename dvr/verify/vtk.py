@@ -97,6 +97,9 @@ def _colour_opacity(tf: TransferFunction, unit_distance: float, samples: int):
         warnings.warn(f"vtk_volume_property: the transfer function emits (q up to {lost:.3g}) "
                       "where it does not absorb (κ = 0); VTK's colour is weighted by opacity, "
                       "so that emission is lost in VTK's render", stacklevel=3)
+    if c.max(initial=0.0) > 1.0:
+        warnings.warn(f"vtk_volume_property: the colour q/κ reaches {c.max():.3g}; VTK clamps "
+                      "colours to [0, 1], so its render is darker where q > κ", stacklevel=3)
     return s, c, alpha
 
 
@@ -110,7 +113,8 @@ def vtk_volume_property(tf: TransferFunction, unit_distance: float, value_range=
     ``samples`` points at s_j = j/(samples − 1), placed at scalar ``lo + s_j·(hi − lo)``
     of ``value_range``, with ``α_j = 1 − e^{−κ(s_j)·u}`` and ``c_j = q(s_j)/κ(s_j)`` (where
     κ = 0, c is interpolated from the neighbours: emission without absorption cannot be
-    represented in VTK, and a warning says so). VTK's per-sample opacity for sample
+    represented in VTK, and a warning says so; VTK also clamps c to [0, 1], so q > κ
+    cannot be represented either, with a warning). VTK's per-sample opacity for sample
     distance d is then ``1 − (1 − α)^{d/u} = 1 − e^{−κd}``, dvr's step opacity."""
     f = "vtk_volume_property"
     if not isinstance(tf, TransferFunction):

@@ -263,6 +263,9 @@ def test_property_and_argument_errors():
     glow = dvr.TransferFunction(np.full((2, 3), 0.1), np.zeros(2))  # emission, no absorption
     with pytest.warns(UserWarning, match="emits .* where it does not absorb"):
         V.vtk_volume_property(glow, 1.0)
+    bright = dvr.TransferFunction(np.full((2, 3), 0.2), np.full(2, 0.1))  # colour q/κ = 2
+    with pytest.warns(UserWarning, match="colour q/κ reaches 2.*clamps"):
+        V.vtk_volume_property(bright, 1.0)
     # c = q/κ on the samples; α = 1 − exp(−κu)
     prop = V.vtk_volume_property(tf, 2.0, samples=64)
     s = 0.6
