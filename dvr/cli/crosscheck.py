@@ -88,13 +88,10 @@ def run(args) -> int:
     if args.renderer == "vtk":
         from ..verify.vtk_crosscheck import crosscheck_vtk
 
-        try:
-            m = crosscheck_vtk(scene, args.out, mapper=args.vtk_mapper or "gpu",
-                               cameras=None if args.camera is None else [args.camera],
-                               width=args.width, step=args.step, min_psnr=args.min_psnr,
-                               progress=not args.quiet)
-        except ImportError as e:  # VTK not installed: one line, exit 2
-            raise ValueError(str(e)) from None
+        m = crosscheck_vtk(scene, args.out, mapper=args.vtk_mapper or "gpu",
+                           cameras=None if args.camera is None else [args.camera],
+                           width=args.width, step=args.step, min_psnr=args.min_psnr,
+                           progress=not args.quiet)
     else:
         from ..verify.crosscheck import crosscheck
 

@@ -20,9 +20,9 @@ from .scene import Scene, load_scene, read_scene_doc, save_scene, scene_from_dic
 from .transfers import TRANSFER_SUFFIXES, load_transfer, read_toml, save_transfer
 from .volumes import (VOLUME_SUFFIXES, load_volume, read_npy, read_nrrd, read_vol, read_volume_file,
                       save_vol, write_vol)
-from .vtkfiles import import_vtk, read_vti, read_vtk_legacy
+from .vtkfiles import VTKMissing, import_vtk, read_vti, read_vtk_legacy
 
-__all__ = ["Scene", "TRANSFER_SUFFIXES", "VOLUME_SUFFIXES", "as_path", "atomic_path",
+__all__ = ["Scene", "TRANSFER_SUFFIXES", "VOLUME_SUFFIXES", "VTKMissing", "as_path", "atomic_path",
            "atomic_write_bytes", "auto_exposure", "existing_file", "from_paraview", "import_vtk",
            "kappa_to_opacity", "load_scene", "load_transfer", "load_volume",
            "opacity_to_kappa", "read_csv", "read_exr", "read_exr_channels", "read_npy",

@@ -18,21 +18,27 @@ import numpy as np
 from ..errors import bad
 from .files import existing_file
 
-__all__ = ["import_vtk", "read_vti", "read_vtk_legacy", "VTK_SUFFIXES"]
+__all__ = ["import_vtk", "read_vti", "read_vtk_legacy", "VTK_SUFFIXES", "VTKMissing"]
 
 #: the suffixes read here
 VTK_SUFFIXES = (".vti", ".vtk")
 
 
+class VTKMissing(ImportError, ValueError):
+    """VTK is not installed: an ``ImportError`` that is also a ``ValueError``, so that the
+    command line reports it as one line (exit status 2) like any other bad input."""
+
+
 def import_vtk(func: str):
-    """The ``vtk`` package, or ``ImportError("func(): ...")`` saying how to install it."""
+    """The ``vtk`` package, or :class:`VTKMissing` (``"func(): ..."``) saying how to
+    install it."""
     try:
         import vtkmodules.vtkCommonCore  # noqa: F401
         import vtk
     except ImportError as e:
         raise bad(func, "vtk", f"not importable ({e})",
                   "the VTK package, the optional 'vtk' extra: pip install -e '.[vtk]' "
-                  "(VTK 9.7 wheels)", ImportError) from None
+                  "(VTK 9.7 wheels)", VTKMissing) from None
     return vtk
 
 

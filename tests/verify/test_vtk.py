@@ -15,6 +15,7 @@ legacy ``.vtk`` files written by VTK's writers read back with dvr's origin conve
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -248,6 +249,29 @@ def test_vtk_reader_errors(tmp_path):
     (tmp_path / "junk.vtk").write_text("not a vtk file\n")
     with pytest.raises(ValueError, match=r"read_vtk_legacy\(\).*legacy VTK file"):
         dvr.load_volume(tmp_path / "junk.vtk")
+
+
+def test_without_vtk_the_error_names_the_extra(tmp_path, monkeypatch, capsys):
+    """VTK missing: one clear error naming the 'vtk' extra, from the readers, the renderer
+    and the command line (exit 2, one line)."""
+    from vtkmodules.vtkIOXML import vtkXMLImageDataWriter
+
+    from dvr.cli import main
+    from dvr.io.vtkfiles import VTKMissing
+
+    vol = dvr.Volume(np.ones((3, 3, 3), np.float32), value_range=(0, 1))
+    _write(vtkXMLImageDataWriter, V.vtk_image_data(vol), tmp_path / "v.vti")
+    monkeypatch.setitem(sys.modules, "vtk", None)  # `import vtk` now fails
+    with pytest.raises(VTKMissing, match=r"read_vti\(\): parameter 'vtk'.*'vtk' extra"):
+        dvr.load_volume(tmp_path / "v.vti")
+    with pytest.raises(ImportError, match=r"render_vtk\(\).*pip install -e '\.\[vtk\]'"):
+        V.render_vtk(vol, dvr.TransferFunction.constant(0.1, 0.1), dvr.Camera((9, 9, 9), (1, 1, 1)),
+                     sample_distance=0.5)
+    capsys.readouterr()
+    assert main(["crosscheck", str(ROOT / "scenes" / "fuel.toml"), "--renderer", "vtk",
+                 "--out", str(tmp_path / "xc")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'vtk' extra" in err[0], err
 
 
 def test_property_and_argument_errors():
