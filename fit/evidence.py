@@ -106,26 +106,43 @@ def initial_lambda(problem, blocks, ratio: float = 0.1) -> float:
     return float(np.clip(ratio * np.trace(H) / max(t * problem.n_residuals, 1e-300), *LAM_RANGE))
 
 
-def posterior(problem, blocks, theta, lam: float, sigma: float) -> dict:
+def posterior(problem, blocks, theta, lam: float, sigma: float, meat=None, step_score=None) -> dict:
     """The one-sigma values of every knot at ``theta`` ``(R, 4)``: ``sqrt(diag A⁻¹)`` with
-    ``A = H/σ² + α·LᵀL``, α = λ·M/σ² (module docstring). Returns ``{"absorption": (R,),
+    ``A = H/σ² + α·LᵀL``, α = λ·M/σ² (module docstring) — or, given the tile-clustered
+    ``meat`` (4R × 4R) and the step's score (4R) of :func:`fit.sandwich.score_meat`, the
+    error bars that include model error (:func:`fit.sandwich.model_error_sigma`: the
+    sandwich spread and the prior's and the step's bias), with the Laplace values and the
+    parts kept (``"laplace_*"``, ``"spread_*"``, ``"prior_bias_*"``, ``"step_bias_*"``,
+    * = ``absorption`` (R,) / ``emission`` (R, 3)). Returns ``{"absorption": (R,),
     "emission": (R, 3), "identifiable": (R,) bool (every quantity of the knot has
     sigma ≤ value), "absorption_identifiable", "emission_identifiable" (per quantity),
-    "sigma": σ, "lam": λ}``; a knot that neither the images nor the prior constrain has
-    infinite sigma."""
+    "sigma": σ, "lam": λ, "method"}``; a knot that neither the images nor the prior
+    constrain has infinite sigma."""
+    from .sandwich import model_error_sigma
+
     H, _, _ = blocks.theta_system()
     beta = 1.0 / sigma ** 2
-    A = beta * H
-    if lam > 0:
-        L = problem.prior.matrix()
-        A = A + lam * problem.n_residuals * beta * (L.T @ L)
+    L = problem.prior.matrix()
+    LtL = L.T @ L
+    alpha = lam * problem.n_residuals * beta if lam > 0 else 0.0
+    A = beta * H + alpha * LtL
     R = problem.knots
-    cov = np.linalg.pinv(A, hermitian=True)
-    sd = np.sqrt(np.maximum(np.diag(cov), 0.0)).reshape(R, 4)
     dead = np.diag(A).reshape(R, 4) <= 0  # no data and no prior on it
-    sd[dead] = np.inf
     th = np.asarray(theta, np.float64).reshape(R, 4)
+    parts = {}
+    if meat is None:
+        sd = np.sqrt(np.maximum(np.diag(np.linalg.pinv(A, hermitian=True)), 0.0)).reshape(R, 4)
+    else:
+        sd, parts = model_error_sigma(H, meat, LtL, alpha, beta, th, step_score,
+                                      getattr(problem, "observed", None))
+        sd = sd.reshape(R, 4)
+    sd[dead] = np.inf
     ok = sd <= th
-    return {"absorption": sd[:, 3], "emission": sd[:, :3], "identifiable": ok.all(axis=1),
-            "absorption_identifiable": ok[:, 3], "emission_identifiable": ok[:, :3],
-            "sigma": float(sigma), "lam": float(lam)}
+    out = {"absorption": sd[:, 3], "emission": sd[:, :3], "identifiable": ok.all(axis=1),
+           "absorption_identifiable": ok[:, 3], "emission_identifiable": ok[:, :3],
+           "sigma": float(sigma), "lam": float(lam),
+           "method": "laplace" if meat is None else "model_error"}
+    for name, v in parts.items():
+        v = v.reshape(R, 4)
+        out[f"{name}_absorption"], out[f"{name}_emission"] = v[:, 3], v[:, :3]
+    return out
