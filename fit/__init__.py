@@ -26,6 +26,7 @@ import importlib
 
 _EXPORTS = {
     "FitProblem": "fit.problem", "load_targets": "fit.targets",
+    "read_targets": "fit.targets", "Targets": "fit.targets", "mask_weights": "fit.targets",
     "sample_histogram": "fit.sampling", "Parametrisation": "fit.params",
     "fit": "fit.driver", "FitResult": "fit.driver", "SOLVERS": "fit.runners",
     "DrjitModel": "fit.model",

@@ -4,9 +4,17 @@ Without ``--targets`` the scene's ``[transfer]`` is the ground truth: the target
 scene's views) and held-out views (an extra orbit, ``--heldout K``, default 4) are
 rendered from it, and the fit starts from ``--init flat`` (default) without seeing it; the
 report then includes the TF error. With ``--targets DIR`` (``view_000.exr …``, one RGBA
-EXR per scene camera, in camera order) the scene's transfer function is only a possible
-starting point (``--init scene``) and the last ``--heldout K`` (default 2) views are held
-out of the fit for validation.
+EXR per scene camera, in camera order; or ``view_000.png``/``.jpg``/``.tif`` screenshots,
+one format per folder), or without it in a scene whose ``[[camera]]`` tables name their
+``image``, the scene's transfer function is only a possible starting point
+(``--init scene``) and the last ``--heldout K`` (default 2) views are held out of the fit
+for validation.
+
+Screenshots (``fit.targets``): 8/16-bit values are read as linear (``--targets-encoding
+linear``, the default: VTK, ParaView and 3D Slicer write the framebuffer without gamma)
+or sRGB-decoded (``srgb``); without alpha only RGB is fitted, against the scene's
+``[render] background``; the noise σ is at least the rounding noise (1/255)/√12 of 8-bit
+values; ``--mask`` and ``--mask-rect`` leave out overlays (axes, colour legends, text).
 
 Writes ``RUN_DIR/transfer.toml``, ``metrics.json``, ``fit_tf.png``, ``fit_loss.png``,
 ``views/*.png``, ``fitted/*.exr``, ``report.html`` (``fit.report``, ``fit.html_report``)
@@ -56,8 +64,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     a("scene", help="scene file (.toml)")
     a("--out", required=True, metavar="RUN_DIR",
       help="run folder: new or empty (created), or the one to --resume or --overwrite")
-    a("--targets", metavar="DIR", help="target views view_000.exr ... (default: render them "
-                                       "from the scene's transfer function, a synthetic study)")
+    a("--targets", metavar="DIR",
+      help="target views view_000.exr ... (RGBA float), or view_000.png/.jpg/.jpeg/.tif/.tiff "
+           "(8/16-bit screenshots: RGB fitted against the scene's [render] background when they "
+           "have no alpha), one format per folder (default: the scene's [[camera]] image files "
+           "if it names them, else render them from the scene's transfer function, a synthetic study)")
+    a("--targets-encoding", choices=("linear", "srgb"), default=None,
+      help="how 8/16-bit target values map to radiance: linear (v/255, as VTK, ParaView and 3D "
+           "Slicer write them: no gamma) or srgb (the sRGB EOTF); default: linear (EXR is always linear)")
+    a("--mask", metavar="FILE",
+      help="pixels to fit: a PNG for every view, or a folder of mask_000.png ... (one per view); "
+           "non-zero = use the pixel (default: every pixel)")
+    a("--mask-rect", action="append", default=[], metavar="VIEW:X0,Y0,X1,Y1",
+      help="repeatable: a pixel rectangle to ignore (columns X0 <= x < X1, rows Y0 <= y < Y1 from "
+           "the top) in view VIEW (an index, or * for every view), e.g. an orientation-axes "
+           "overlay: '*:0,0,40,40' (default: none)")
     a("--solver", choices=SOLVERS, default="lm",
       help="lm (Levenberg-Marquardt), gn (Gauss-Newton), bfgs, adam (DiffDVR "
            "baseline), adam_tuned (Adam with a tuned learning rate), lm_jax (LM on the "
@@ -163,6 +184,7 @@ def build_problem(args):
     from dvr.io import load_scene
 
     from .problem import FitProblem
+    from .targets import mask_weights
 
     check_arguments(args)
     scene = load_scene(args.scene)
@@ -172,20 +194,35 @@ def build_problem(args):
         raise bad(_F, "--views", args.views, "'scene' with --targets (the targets belong to the scene's cameras)")
     if args.init == "scene" and scene.transfer is None:
         raise bad(_F, "--init", "scene", "'flat' (the scene has no [transfer] table to start from)")
-    if args.targets is None and scene.transfer is None:
+    images = bool(getattr(scene, "camera_images", None))
+    real = args.targets is not None or images
+    if not real and scene.transfer is None:
         raise bad(_F, "--targets", None, "a target folder (the scene has no [transfer] table "
-                                         "to render synthetic targets from)")
+                                         "to render synthetic targets from, and its cameras name "
+                                         "no image)")
+    if images and args.views != "scene":
+        raise bad(_F, "--views", args.views, "'scene' (the scene's cameras name their target images)")
     synthetic = None
-    if args.targets is None:
+    if not real:
         synthetic = SyntheticTargets(args.target_renderer, args.target_step, args.target_noise,
                                      args.target_seed)
+        for flag, v in (("--targets-encoding", args.targets_encoding), ("--mask", args.mask),
+                        ("--mask-rect", args.mask_rect or None)):
+            if v is not None:
+                raise bad(_F, flag, v, "only with target images (--targets, or [[camera]] image in "
+                                       "the scene): synthetic targets are rendered, linear and whole")
     elif (args.target_renderer, args.target_step, args.target_noise) != ("dvr", None, 0.0):
         raise bad(_F, "--target-renderer", args.target_renderer,
                   "no --target-* options with --targets (they make synthetic targets)")
+    weights = None
+    if real:
+        weights = mask_weights(len(scene.cameras), scene.width, scene.height, args.mask,
+                               args.mask_rect, func=_F)
     return FitProblem.from_scene(scene, targets=args.targets, knots=args.knots,
                                  heldout=args.heldout, views=args.views, n_views=args.n_views,
                                  smoothness=args.smoothness, noise=args.noise, loss=args.loss,
-                                 synthetic=synthetic)
+                                 synthetic=synthetic, weights=weights,
+                                 encoding=args.targets_encoding)
 
 
 def _check_workers(args, workers) -> None:

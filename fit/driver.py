@@ -134,6 +134,8 @@ def fingerprint(problem: FitProblem, solver: str, init: str, seed: int, jacobian
                    problem.loss, sorted(problem.settings.as_dict().items()), cams)).encode())
     for extra in (problem.weights, problem.noise):
         h.update(b"-" if extra is None else np.ascontiguousarray(extra, np.float64).tobytes())
+    if getattr(problem, "quantisation", None) is not None:  # (float targets hash as they did)
+        h.update(repr(("quantisation", problem.quantisation)).encode())
     if problem.is_series:  # (a single volume hashes as it always did)
         for w in problem.volumes[1:]:
             h.update(np.ascontiguousarray(w.data).tobytes())

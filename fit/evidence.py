@@ -13,6 +13,8 @@ The evidence p(images | α, β) is largest where
     γ = 4R − α·tr(A⁻¹LᵀL)        (well-determined parameters)
     α = (m − α·tr(A⁻¹LᵀL)) / ‖L·θ‖²
     β = (N − γ) / Σ r²           (when σ is not given; else β = 1/σ² stays)
+    β ≤ 1/σ_q²                   (σ_q = ``problem.noise_floor``, the quantisation noise of
+                                  integer targets, ``fit.problem``: σ is never below it)
 
 :func:`evidence` iterates these to their fixed point at fixed θ; the fit (``fit.driver``)
 alternates it with a refit at the new λ. The loss's λ is ``α/(β·M)`` (the loss divides the
@@ -64,20 +66,24 @@ def evidence(problem, blocks, theta, lam: float, sigma: float | None = None,
     """The (α, β) fixed point of the module docstring at knot values ``theta`` ``(R, 4)``
     with the data term of ``blocks`` (:class:`fit.model.NormalBlocks` at θ), starting from
     the loss's ``lam``; ``sigma`` fixes β = 1/σ² (residual units); ``fix_lam`` keeps λ
-    (only β moves: the noise estimate of a fit with a given λ)."""
+    (only β moves: the noise estimate of a fit with a given λ). An estimated σ is kept at
+    or above ``problem.noise_floor`` when the problem has one (8-bit targets: the rounding
+    noise Δ/√12 relative to the peak)."""
     H, _, S = blocks.theta_system()
     L = problem.prior.matrix()
     LtL = L.T @ L
     m, P, N, M = problem.prior.rank, H.shape[0], problem.n_data, problem.n_residuals
     EW = float(np.sum((L @ np.asarray(theta, np.float64).ravel()) ** 2))
     S = max(float(S), 1e-300)
-    beta = 1.0 / sigma ** 2 if sigma is not None else max(N - P, 1) / S
+    floor = getattr(problem, "noise_floor", None)
+    b_max = np.inf if (sigma is not None or not floor) else 1.0 / floor ** 2
+    beta = 1.0 / sigma ** 2 if sigma is not None else min(max(N - P, 1) / S, b_max)
     alpha = (float(lam) if fix_lam else max(float(lam), LAM_RANGE[0])) * M * beta
     it = 0
     for it in range(1, iters + 1):
         tr = _trace_term(H, LtL, alpha, beta)
         gamma = P - alpha * tr
-        b_new = beta if sigma is not None else max(N - gamma, 1.0) / S
+        b_new = beta if sigma is not None else min(max(N - gamma, 1.0) / S, b_max)
         if fix_lam:
             a_new = float(lam) * M * b_new
         else:

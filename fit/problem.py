@@ -13,7 +13,10 @@ Unknowns: the knot values of q and κ through the softplus map of :mod:`fit.para
 (ā the mean target alpha of the pixels whose rays hit the volume box, L̄ their mean path
 length in the box: a homogeneous medium with κ_scale gives the targets' mean opacity;
 c̄ the mean emitted RGB of those pixels: an opaque medium of colour c̄). The flat start is
-q = q_scale and κ = κ_scale at every knot.
+q = q_scale and κ = κ_scale at every knot. Only pixels whose alpha residual has a weight
+> 0 give ā; targets without alpha (RGB screenshots: alpha weight 0, ``fit.targets``) take
+ā = mean(d)/max(d) clipped to [0.05, 0.95] instead, d = max_c |RGB − background| per hit
+pixel (the largest change from the background counts as opaque).
 
 Residuals (all training views, pixels whose ray hits the volume box: the others do not
 depend on the TF, they only add a constant to the loss): ``w·(RGB − RGB*)/peak`` and
@@ -39,6 +42,13 @@ number, or an array ``(V, H, W)`` or ``(V, H, W, 4)`` for pixel-dependent noise 
 Monte Carlo error), in residual units; None (default) estimates it from the residuals.
 Pixel-dependent noise whitens the residuals: their weights are multiplied by σ̄/σ_i (σ̄
 the geometric mean), so ``noise_sigma`` is σ̄ either way.
+
+``quantisation``: the step Δ of integer-encoded targets in their own units (1/255 for
+8-bit linear screenshots, :attr:`fit.targets.Targets.step`), or None (float targets).
+Rounding to a step of Δ is noise of standard deviation Δ/√12 at least, so σ has the floor
+``noise_floor = Δ/(√12·peak)`` (residual units): a given ``noise`` is raised to it
+(``noise_sigma = max(noise, noise_floor)``; per pixel for an array), and the evidence's
+estimate of σ (``fit.evidence``) never goes below it.
 
 **Volume series.** One TF fitted to several volumes (a simulation's time steps, a 4D
 CT): ``volumes`` lists them (``volume`` is the first), ``view_volumes`` gives each training
@@ -66,7 +76,7 @@ from .metrics import sigma_distances, tf_error
 from .sampling import (HIST_BINS, sample_histogram, series_sample_histogram,
                        series_visible_histogram, visible_histogram)
 from .synthetic import SyntheticTargets
-from .targets import check_images, fibonacci_views, heldout_cameras, load_targets, peak_radiance
+from .targets import Targets, check_images, fibonacci_views, heldout_cameras, peak_radiance, read_targets
 
 __all__ = ["FitProblem"]
 
@@ -88,7 +98,9 @@ class FitProblem:
         noise: σ of the targets relative to the peak (number or per-pixel array), or
             None (estimated from the residuals).
         loss: ``"l2"`` (default), ``"huber"`` or ``"cauchy"``.
-        weights: optional mask weights ``(V, H, W)`` or ``(V, H, W, 4)``, ≥ 0.
+        weights: optional mask weights ``(V, H, W)`` or ``(V, H, W, 4)``, ≥ 0 (alpha
+            weight 0: targets without alpha).
+        quantisation: the step of integer-encoded targets (their units), or None.
         min_knot_weight: with λ = 0, a knot with less sampled hat weight than this is fixed.
         volumes: a volume series (``volumes[0]`` is ``volume``), or None: ``[volume]``.
         view_volumes: per training view, its index into ``volumes`` (None: all 0; required
@@ -114,6 +126,7 @@ class FitProblem:
     volumes: list | None = None
     view_volumes: list | None = None
     heldout_volumes: list | None = None
+    quantisation: float | None = None
 
     def __post_init__(self):
         f = "FitProblem"
@@ -148,6 +161,13 @@ class FitProblem:
         if self.loss not in LOSSES:
             raise bad(f, "loss", self.loss, "one of " + ", ".join(map(repr, LOSSES)))
         self.noise = self._check_noise(f, self.noise, len(cams), H, W)
+        q = self.quantisation
+        if q is not None:
+            if isinstance(q, bool) or not isinstance(q, (int, float, np.floating)) \
+                    or not (np.isfinite(q) and q > 0):
+                raise bad(f, "quantisation", q, "None (float targets) or the step > 0 of integer "
+                                                "targets in their units (1/255 for 8-bit)")
+            self.quantisation = float(q)
         if self.weights is not None:
             w = np.asarray(self.weights, dtype=np.float32)
             if w.shape == (len(cams), H, W):
@@ -232,13 +252,22 @@ class FitProblem:
                                   "FitProblem")
         tg = self.targets.reshape(-1, 4).astype(np.float64)
         bg = np.asarray(self.settings.background, dtype=np.float64)
-        emitted = tg[:, :3] - (1 - tg[:, 3:4]) * bg  # C = RGB − T·bg
         self.peak = peak_radiance(tg)
         h = self.hit
-        a_mean = float(np.clip(tg[h, 3].mean(), 1e-3, 0.99))
+        wts = np.ones((self.rays.count, 4)) if self.weights is None else self.weights.reshape(-1, 4)
+        h_a = h & (wts[:, 3] > 0)  # hit pixels whose alpha is known and fitted
+        if h_a.any():
+            a_mean = float(np.clip(tg[h_a, 3].mean(), 1e-3, 0.99))
+            h_c = h_a
+        else:  # no alpha: how far from the background, relative to the largest change
+            d = np.abs(tg[:, :3] - bg).max(axis=1)
+            h_c = h & (wts[:, :3].max(axis=1) > 0)
+            a_mean = float(np.clip(d[h_c].mean() / max(float(d[h_c].max()), 1e-12), 0.05, 0.95))
         L_mean = float(self.rays.segment_lengths[h].mean())
         self.k_scale = float(-np.log1p(-a_mean) / max(L_mean, 1e-12))
-        c_mean = float(np.maximum(emitted[h].mean(), 0.0))
+        alpha = tg[:, 3:4] if h_a.any() else a_mean
+        emitted = tg[:, :3] - (1 - alpha) * bg  # C = RGB − T·bg
+        c_mean = float(np.maximum(emitted[h_c].mean(), 0.0))
         self.q_scale = float(max(self.k_scale * c_mean / a_mean, 1e-6 * self.k_scale))
         #: per ray (all pixels of the training views, camera order): its volume's index
         self.ray_volume = np.repeat(np.asarray(self.view_volumes, np.int64),
@@ -261,13 +290,18 @@ class FitProblem:
             w *= self.weights.reshape(-1, 4)
         w[:, :3] /= self.peak
         self.noise_sigma = None
+        #: σ's floor from the quantisation of integer targets (residual units), or None
+        self.noise_floor = (None if self.quantisation is None
+                            else float(self.quantisation / (np.sqrt(12.0) * self.peak)))
         if isinstance(self.noise, np.ndarray):
             sig = self.noise.reshape(-1, 4)
+            if self.noise_floor is not None:
+                sig = np.maximum(sig, self.noise_floor)
             ref = float(np.exp(np.mean(np.log(sig[h]))))
             w *= ref / sig
             self.noise_sigma = ref
         elif self.noise is not None:
-            self.noise_sigma = float(self.noise)
+            self.noise_sigma = max(float(self.noise), self.noise_floor or 0.0)
         self.res_weight = w[h].astype(np.float32)
         self.n_data = int(np.count_nonzero(self.res_weight > 0))  # residuals that see θ
         self.res_target = self.targets.reshape(-1, 4)[h]
@@ -383,6 +417,7 @@ class FitProblem:
                 "q_scale": self.q_scale, "kappa_scale": self.k_scale, "peak": self.peak,
                 "path_length": self.path_length, "smoothness": self.smoothness,
                 "noise": self.noise_sigma, "noise_given": self.noise is not None,
+                "noise_floor": self.noise_floor, "quantisation": self.quantisation,
                 "loss": self.loss, "volumes": len(self.volumes),
                 "unobserved_knots": np.nonzero(~self.observed)[0].tolist(),
                 "fixed_knots": np.nonzero(~self.free)[0].tolist(),
@@ -394,14 +429,20 @@ class FitProblem:
                    views: str = "scene", n_views: int | None = None,
                    smoothness: float | str = "auto", noise=None, loss: str = "l2",
                    weights=None, heldout_elevation: float | None = None,
-                   synthetic: "SyntheticTargets | None" = None) -> "FitProblem":
+                   synthetic: "SyntheticTargets | None" = None,
+                   encoding: str | None = None) -> "FitProblem":
         """Build the problem of a :class:`dvr.io.Scene`.
 
         ``targets``: None (synthetic: targets and held-out views rendered from the scene's
         TF, which becomes ``true_tf``, by ``synthetic`` — :class:`fit.synthetic.
         SyntheticTargets`: which renderer, step and added noise; default dvr itself at the
-        scene's settings), a directory of ``view_NNN.exr`` (one per training camera; the
-        last ``heldout`` of them are held out, default 2) or an array ``(V, H, W, 4)``.
+        scene's settings; but a scene whose cameras name their ``image`` fits those), a
+        directory of ``view_NNN.exr``/``.png``/… (one per camera; the last ``heldout`` of
+        them are held out, default 2; :func:`fit.targets.read_targets` with ``encoding``
+        and the scene's background), a :class:`fit.targets.Targets` or an array
+        ``(V, H, W, 4)``. Targets without alpha get alpha weight 0 (multiplied into
+        ``weights``, the per-pixel weights of every camera), integer ones the
+        ``quantisation`` of their step.
         ``views``: ``"scene"`` (the scene's cameras) or ``"fibonacci"`` (``n_views`` views
         on a Fibonacci sphere at the scene cameras' distance; synthetic only). ``heldout``
         (synthetic): extra orbit views (default 4) around the scene's cameras, see
@@ -434,6 +475,11 @@ class FitProblem:
                       loss=loss, description=str(getattr(scene, "path", "") or ""))
         if len(series) > 1:
             common["volumes"] = series
+        images = list(getattr(scene, "camera_images", None) or [])
+        if targets is None and images and views == "scene":
+            targets = read_targets(images, len(cams), W, H, encoding=encoding,
+                                   background=scene.settings.background, func=f,
+                                   param="scene [[camera]].image")
         if targets is None:
             if scene.transfer is None:
                 raise bad(f, "targets", None, "a directory of target images (the scene has no "
@@ -455,7 +501,15 @@ class FitProblem:
                               true_tf=scene.transfer, init_tf=scene.transfer, weights=weights,
                               **common)
         if isinstance(targets, (str, Path)):
-            tg = load_targets(targets, cams, W, H)
+            targets = read_targets(targets, len(cams), W, H, encoding=encoding,
+                                   background=scene.settings.background)
+        quant = None
+        if isinstance(targets, Targets):
+            tg = check_images(f, "targets", targets.images, len(cams), H, W)
+            quant = targets.step
+            tw = targets.weights()
+            if tw is not None:
+                weights = tw if weights is None else _broadcast4(weights) * tw
         else:
             tg = check_images(f, "targets", targets, len(cams), H, W)
         K = 2 if heldout is None else int(heldout)
@@ -467,4 +521,10 @@ class FitProblem:
             common.update(view_volumes=cam_vol[:n], heldout_volumes=cam_vol[n:])
         return FitProblem(scene.volume, cams[:n], tg[:n], heldout=cams[n:],
                           heldout_targets=tg[n:] if K else None, true_tf=None,
-                          init_tf=scene.transfer, weights=w, **common)
+                          init_tf=scene.transfer, weights=w, quantisation=quant, **common)
+
+
+def _broadcast4(w) -> np.ndarray:
+    """Weights ``(V, H, W)`` or ``(V, H, W, 4)`` as ``(V, H, W, 4)`` float32."""
+    a = np.asarray(w, dtype=np.float32)
+    return np.repeat(a[..., None], 4, axis=-1) if a.ndim == 3 else a

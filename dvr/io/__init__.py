@@ -3,6 +3,9 @@
 - ``files.py`` — :func:`atomic_path`, :func:`atomic_write_bytes`;
 - ``images.py`` — OpenEXR (:func:`read_exr`, :func:`write_exr`), PNG (:func:`write_png`)
   and tone mapping;
+- ``screenshots.py`` — 8/16-bit PNG, JPEG, TIFF as linear floats (:func:`read_screenshot`);
+- ``paraview_state.py`` — cameras, background and transfer function of ParaView state
+  (``.pvsm``) and camera (``.pvcc``) files (:func:`read_paraview_state`);
 - ``volumes.py`` — NRRD, ``.npy`` and Mitsuba ``.vol`` (:func:`load_volume`);
 - ``transfers.py`` — TOML, ParaView JSON and CSV transfer functions
   (:func:`load_transfer`, :func:`save_transfer`); ``presets.py`` the ParaView/CSV
@@ -15,16 +18,17 @@ from .images import (auto_exposure, read_exr, read_exr_channels, srgb_encode, to
                      write_png)
 from .presets import (from_paraview, kappa_to_opacity, opacity_to_kappa, read_csv, to_paraview,
                       write_csv, write_paraview)
+from .screenshots import SCREENSHOT_SUFFIXES, Screenshot, read_screenshot, srgb_decode
 from .scene import Scene, load_scene, read_scene_doc, save_scene, scene_from_dict
 from .transfers import TRANSFER_SUFFIXES, load_transfer, read_toml, save_transfer
 from .volumes import (VOLUME_SUFFIXES, load_volume, read_npy, read_nrrd, read_vol, read_volume_file,
                       save_vol, write_vol)
 
-__all__ = ["Scene", "TRANSFER_SUFFIXES", "VOLUME_SUFFIXES", "as_path", "atomic_path",
+__all__ = ["SCREENSHOT_SUFFIXES", "Scene", "Screenshot", "TRANSFER_SUFFIXES", "VOLUME_SUFFIXES", "as_path", "atomic_path",
            "atomic_write_bytes", "auto_exposure", "existing_file", "from_paraview",
            "kappa_to_opacity", "load_scene", "load_transfer", "load_volume",
            "opacity_to_kappa", "read_csv", "read_exr", "read_exr_channels", "read_npy",
-           "read_nrrd", "read_scene_doc", "read_toml", "read_vol", "read_volume_file",
-           "save_scene", "save_transfer", "save_vol", "scene_from_dict", "srgb_encode",
+           "read_nrrd", "read_scene_doc", "read_screenshot", "read_toml", "read_vol", "read_volume_file",
+           "save_scene", "save_transfer", "save_vol", "scene_from_dict", "srgb_decode", "srgb_encode",
            "to_paraview", "tonemap", "write_csv", "write_exr", "write_paraview", "write_png",
            "write_vol"]

@@ -87,6 +87,10 @@ key                meaning (unit)                                               
 ``fov``            pinhole only: vertical field of view (degrees, 0..180)       30
 ``height``         orthographic only: vertical view extent (world units)        box diagonal
 ``volume``         the volume of a series this view sees (index from 0)         0
+``image``          this view's target image for ``dvr fit`` (``.png``, ``.jpg``,  none
+                   ``.tif``, ``.exr``; relative to the scene file): every
+                   ``[[camera]]`` names one or none does, and a scene with
+                   images has no ``[views]``; the file is read by the fit
 =================  ===========================================================  ==========
 
 ``[views]`` — optional generated views, appended after the ``[[camera]]`` ones
@@ -140,7 +144,7 @@ _SOURCES = ("path", "paths", "glob", "analytic")
 _ANALYTIC_ONLY = ("shape", "steps", "blobs", "radius", "softness")
 _ANALYTIC_KEYS = {k: ("shape",) + v for k, v in {**ANALYTIC_FIELDS, **ANALYTIC_SERIES}.items()}
 _RENDER_KEYS = ("width", "height", "step", "background", "jitter_seed", "early_termination")
-_CAMERA_KEYS = ("eye", "target", "up", "projection", "fov", "height", "volume")
+_CAMERA_KEYS = ("eye", "target", "up", "projection", "fov", "height", "volume", "image")
 _VIEWS_KEYS = ("kind", "count", "distance", "distance_world", "target", "elevation",
                "azimuth", "projection", "fov", "height", "volumes")
 
@@ -169,6 +173,8 @@ class Scene:
             the scene has one.
         camera_volumes: per camera, the index into ``volumes`` of the volume it sees
             (all 0 without a series).
+        camera_images: per camera, its target image (an absolute ``Path``, from
+            ``[[camera]] image``), or None when the scene names none.
     """
 
     volume: Volume
@@ -182,6 +188,7 @@ class Scene:
     base_dir: Path | None = field(default=None, repr=False)
     volumes: list | None = field(default=None, repr=False)
     camera_volumes: list | None = field(default=None, repr=False)
+    camera_images: list | None = field(default=None, repr=False)
 
     def __post_init__(self):
         if self.volumes is None:
@@ -291,6 +298,8 @@ class Scene:
                 t["height"] = float(c.height)
             if self.is_series:
                 t["volume"] = self.camera_volumes[i]
+            if self.camera_images:
+                t["image"] = where(self.camera_images[i])
             cams.append(t)
         doc["camera"] = cams
         return doc
@@ -612,6 +621,7 @@ def scene_from_dict(doc: dict, base_dir=".") -> Scene:
     for i, t in enumerate(ctabs):
         cams.append(_camera(t, f"[[camera]][{i}]", volume, W, H))
         cam_vol.append(_camera_volume(t, f"[[camera]][{i}]", len(volumes)))
+    images = _camera_images(ctabs, base, "views" in doc)
     if "views" in doc:
         generated = _views(doc["views"], volume, W, H)
         for v in _views_volumes(doc["views"], len(volumes)):
@@ -620,7 +630,31 @@ def scene_from_dict(doc: dict, base_dir=".") -> Scene:
     if not cams:
         raise bad(_F, "scene", sorted(doc), "at least one view: a [[camera]] table or a [views] table")
     settings = RenderSettings(step=step, background=bg, jitter_seed=seed, early_termination=ert)
-    return Scene(volume, tf, cams, W, H, settings, None, doc, base, volumes, cam_vol)
+    return Scene(volume, tf, cams, W, H, settings, None, doc, base, volumes, cam_vol, images)
+
+
+def _camera_images(ctabs: list, base: Path, has_views: bool) -> list | None:
+    """The ``image`` of every ``[[camera]]`` (absolute paths), or None when none has one;
+    all cameras or none, and no ``[views]`` beside them (their views would have none)."""
+    named = [i for i, t in enumerate(ctabs) if isinstance(t, dict) and "image" in t]
+    if not named:
+        return None
+    if len(named) != len(ctabs):
+        lack = [i for i in range(len(ctabs)) if i not in named]
+        raise bad(_F, f"[[camera]][{lack[0]}].image", None,
+                  f"an image for every [[camera]] or for none ({len(named)} of {len(ctabs)} "
+                  f"name one; missing at {lack[:5]})")
+    if has_views:
+        raise bad(_F, "[views]", "a [views] table", "no [views] in a scene whose cameras name their "
+                                                    "target images (the generated views have none)")
+    out = []
+    for i, t in enumerate(ctabs):
+        v = t["image"]
+        if not isinstance(v, str) or not v:
+            raise bad(_F, f"[[camera]][{i}].image", v, "an image file path (relative to the scene file)")
+        q = Path(v)
+        out.append((q if q.is_absolute() else base / q).resolve())
+    return out
 
 
 # ---------------------------------------------------------------------------------------
