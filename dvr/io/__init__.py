@@ -16,6 +16,8 @@
 from .files import as_path, atomic_path, atomic_write_bytes, existing_file
 from .images import (auto_exposure, read_exr, read_exr_channels, srgb_encode, tonemap, write_exr,
                      write_png)
+from .paraview_state import (ParaViewCamera, ParaViewState, read_paraview_camera,
+                             read_paraview_state, scene_doc_from_paraview)
 from .presets import (from_paraview, kappa_to_opacity, opacity_to_kappa, read_csv, to_paraview,
                       write_csv, write_paraview)
 from .screenshots import SCREENSHOT_SUFFIXES, Screenshot, read_screenshot, srgb_decode
@@ -24,11 +26,11 @@ from .transfers import TRANSFER_SUFFIXES, load_transfer, read_toml, save_transfe
 from .volumes import (VOLUME_SUFFIXES, load_volume, read_npy, read_nrrd, read_vol, read_volume_file,
                       save_vol, write_vol)
 
-__all__ = ["SCREENSHOT_SUFFIXES", "Scene", "Screenshot", "TRANSFER_SUFFIXES", "VOLUME_SUFFIXES", "as_path", "atomic_path",
-           "atomic_write_bytes", "auto_exposure", "existing_file", "from_paraview",
-           "kappa_to_opacity", "load_scene", "load_transfer", "load_volume",
-           "opacity_to_kappa", "read_csv", "read_exr", "read_exr_channels", "read_npy",
-           "read_nrrd", "read_scene_doc", "read_screenshot", "read_toml", "read_vol", "read_volume_file",
-           "save_scene", "save_transfer", "save_vol", "scene_from_dict", "srgb_decode", "srgb_encode",
-           "to_paraview", "tonemap", "write_csv", "write_exr", "write_paraview", "write_png",
-           "write_vol"]
+__all__ = ["ParaViewCamera", "ParaViewState", "SCREENSHOT_SUFFIXES", "Scene", "Screenshot",
+           "TRANSFER_SUFFIXES", "VOLUME_SUFFIXES", "as_path", "atomic_path", "atomic_write_bytes",
+           "auto_exposure", "existing_file", "from_paraview", "kappa_to_opacity", "load_scene",
+           "load_transfer", "load_volume", "opacity_to_kappa", "read_csv", "read_exr", "read_exr_channels",
+           "read_npy", "read_nrrd", "read_paraview_camera", "read_paraview_state", "read_scene_doc",
+           "read_screenshot", "read_toml", "read_vol", "read_volume_file", "save_scene", "save_transfer",
+           "save_vol", "scene_doc_from_paraview", "scene_from_dict", "srgb_decode", "srgb_encode",
+           "to_paraview", "tonemap", "write_csv", "write_exr", "write_paraview", "write_png", "write_vol"]
