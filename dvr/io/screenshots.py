@@ -85,10 +85,10 @@ def _refuse(path, what: str, param: str, func: str):
                                        f"TIFF image ({what})")
 
 
-def _codes(im, path, param, func):
-    """``(codes (H, W, C) integer array, bits)`` of an opened Pillow image."""
+def _codes(im, rawmodes, path, param, func):
+    """``(codes (H, W, C) integer array, bits)`` of a loaded Pillow image whose tiles had
+    the raw modes ``rawmodes`` before loading (how the file stores its samples)."""
     mode = im.mode
-    rawmodes = [str(t.args[0] if isinstance(t.args, tuple) else t.args) for t in (im.tile or [])]
     if mode in ("RGB", "RGBA") and any(";16" in r for r in rawmodes):
         raise _refuse(path, "this is a 16-bit colour image, which Pillow reads only as 8-bit: "
                             "save it as 8-bit, 16-bit grey or OpenEXR", param, func)
@@ -129,8 +129,9 @@ def read_screenshot(path, encoding: str = "linear", *, func: str = _F,
         raise bad(func, param, str(path), "an existing image file", FileNotFoundError)
     try:
         with Image.open(p) as im:
+            rawmodes = [str(t.args[0] if isinstance(t.args, tuple) else t.args) for t in (im.tile or [])]
             im.load()
-            codes, bits = _codes(im, p, param, func)
+            codes, bits = _codes(im, rawmodes, p, param, func)
     except (UnidentifiedImageError, OSError, SyntaxError) as e:
         raise bad(func, param, str(path), f"a readable PNG, JPEG or TIFF image ({type(e).__name__}: "
                                           f"{' '.join(str(e).split())[:80]})") from None
