@@ -228,6 +228,7 @@ def read_targets(source, n_views: int, width: int, height: int, *, encoding: str
     out = np.zeros((n_views, height, width, 4), np.float32)
     has_alpha = np.zeros(n_views, bool)
     step = 0.0
+    off = []  # views whose border is not the background
     for i, (p, w) in enumerate(zip(files, where)):
         s = read_screenshot(p, enc, func=func, param=w)
         if s.rgb.shape[:2] != (height, width):
@@ -240,16 +241,19 @@ def read_targets(source, n_views: int, width: int, height: int, *, encoding: str
             if bg is not None:
                 edge = s.border_color()
                 if np.max(np.abs(edge - bg)) > BACKGROUND_TOLERANCE:
-                    warnings.warn(f"{func}(): parameter '{w}': the image's border colour {_color(edge)} "
-                                  f"differs from the scene's [render] background {_color(bg)} (fitted "
-                                  "against it): set background to the screenshot's background colour",
-                                  stacklevel=2)
+                    off.append((w, edge))
         else:
             a = s.alpha[..., None]
             b = np.zeros(3) if bg is None else bg
             out[i, ..., :3] = s.rgb * a + (1 - a) * b
             out[i, ..., 3] = s.alpha
             has_alpha[i] = True
+    if off:
+        w, edge = off[0]
+        more = f" (and {len(off) - 1} more of the {n_views} views)" if len(off) > 1 else ""
+        warnings.warn(f"{func}(): parameter '{w}'{more}: the image's border colour {_color(edge)} "
+                      f"differs from the scene's [render] background {_color(bg)} (fitted against "
+                      "it): set background to the screenshot's background colour", stacklevel=2)
     return Targets(out, has_alpha, float(step), enc, files)
 
 
