@@ -36,6 +36,7 @@ nav:
       - Fit a transfer function: tutorial_fit.md
       - Check the gradients: tutorial_gradcheck.md
       - Cross-check with Mitsuba 3: tutorial_crosscheck.md
+      - Fit ParaView screenshots: vtk_tutorial.md
   - Reference:
       - Scene files: scenes.md
       - Fitting: fitting.md
