@@ -11,8 +11,9 @@ values in [0, 1]:
   ``L = v/12.92`` (v ≤ 0.04045), ``L = ((v + 0.055)/1.055)^2.4`` (above), for images that
   were gamma-encoded;
 - grey images are repeated to RGB, palette images are converted to RGB(A); 2-channel
-  (grey + alpha), CMYK, floating-point and 32-bit integer images are refused, and so are
-  16-bit colour images (Pillow reads them only as 8-bit: save 8-bit, 16-bit grey or EXR);
+  (grey + alpha), CMYK, floating-point and 32-bit integer images are refused; 16-bit
+  colour PNG, which Pillow reads only as 8-bit, is read with VTK (the ``vtk`` extra;
+  without it, refused); 16-bit colour TIFF is refused;
 - an alpha channel that is 255 (or 65535) everywhere — a screenshot saved as RGBA — is
   no alpha (:attr:`Screenshot.alpha` None); any other alpha is PNG's straight
   (not premultiplied) alpha A.
@@ -90,8 +91,7 @@ def _codes(im, rawmodes, path, param, func):
     the raw modes ``rawmodes`` before loading (how the file stores its samples)."""
     mode = im.mode
     if mode in ("RGB", "RGBA") and any(";16" in r for r in rawmodes):
-        raise _refuse(path, "this is a 16-bit colour image, which Pillow reads only as 8-bit: "
-                            "save it as 8-bit, 16-bit grey or OpenEXR", param, func)
+        return _codes16_vtk(np.asarray(im, dtype=np.uint8), path, param, func), 16
     if mode == "P":
         im = im.convert("RGBA" if "transparency" in im.info else "RGB")
         mode = im.mode
@@ -110,6 +110,35 @@ def _codes(im, rawmodes, path, param, func):
            "CMYK": "CMYK is not read: convert it to RGB", "F": "this is a floating-point image: use OpenEXR",
            "I": "this is a 32-bit integer image"}.get(mode, f"Pillow mode {mode!r} is not read")
     raise _refuse(path, why, param, func)
+
+
+def _codes16_vtk(high, path, param, func) -> np.ndarray:
+    """A 16-bit colour PNG read with VTK's ``vtkPNGReader`` (Pillow keeps only the high
+    bytes ``high``); the result is checked against ``high``, row order included. 16-bit
+    colour TIFF is refused (``vtkTIFFReader`` does not read it back as written)."""
+    if path.suffix.lower() != ".png":
+        raise _refuse(path, "this is a 16-bit colour TIFF, which is not read: save it as a 16-bit "
+                            "PNG, 8-bit, 16-bit grey or OpenEXR", param, func)
+    try:
+        import vtk
+        from vtk.util.numpy_support import vtk_to_numpy
+    except ImportError:
+        raise _refuse(path, "this is a 16-bit colour image: Pillow reads it only as 8-bit and "
+                            "reading all 16 bits needs VTK (pip install -e .[vtk]); or save it as "
+                            "8-bit, 16-bit grey or OpenEXR", param, func) from None
+    r = vtk.vtkPNGReader()
+    r.SetFileName(str(path))
+    r.Update()
+    img = r.GetOutput()
+    sc = img.GetPointData().GetScalars() if img is not None else None
+    w, h, _ = img.GetDimensions() if img is not None else (0, 0, 0)
+    a = None if sc is None else vtk_to_numpy(sc)
+    if a is None or a.dtype != np.uint16 or a.size != high.size:
+        raise _refuse(path, "a 16-bit colour image that VTK could not read", param, func)
+    a = np.ascontiguousarray(a.reshape(h, w, -1)[::-1])  # VTK's row 0 is the bottom
+    if np.array_equal(a >> 8, high):
+        return a
+    raise _refuse(path, "a 16-bit colour image whose VTK and Pillow readings disagree", param, func)
 
 
 def read_screenshot(path, encoding: str = "linear", *, func: str = _F,

@@ -103,6 +103,31 @@ def _png16_rgb(path, a):
                      + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
 
 
+def test_rgb16_png_exact_and_tiff_refused(tmp_path):
+    """16-bit colour: a PNG written by hand reads back exactly, row 0 at the top (Pillow's
+    8-bit reading is its high bytes); a 16-bit colour TIFF (written by VTK) is refused."""
+    import vtk
+    from vtk.util.numpy_support import numpy_to_vtk
+
+    a = RNG.integers(0, 65536, size=(5, 7, 3)).astype(np.uint16)
+    _png16_rgb(tmp_path / "c.png", a)
+    np.testing.assert_array_equal(np.asarray(Image.open(tmp_path / "c.png")), a >> 8)
+    s = read_screenshot(tmp_path / "c.png")
+    assert s.bits == 16 and s.step == 1 / 65535 and s.alpha is None
+    np.testing.assert_array_equal(s.rgb, (a / 65535.0).astype(np.float32))
+    img = vtk.vtkImageData()
+    img.SetDimensions(7, 5, 1)
+    img.GetPointData().SetScalars(numpy_to_vtk(a[::-1].reshape(-1, 3).copy(), deep=1,
+                                               array_type=vtk.VTK_UNSIGNED_SHORT))
+    w = vtk.vtkTIFFWriter()
+    w.SetFileName(str(tmp_path / "c.tif"))
+    w.SetInputData(img)
+    w.Write()
+    with pytest.raises(ValueError, match=r"read_screenshot\(\): parameter 'path' got '.*c\.tif'; valid: .*"
+                                         r"this is a 16-bit colour TIFF, which is not read"):
+        read_screenshot(tmp_path / "c.tif")
+
+
 def _msg(ei) -> str:
     return str(ei.value)
 
@@ -114,12 +139,10 @@ def test_refusals_name_function_parameter_file_and_valid(tmp_path):
     Image.new("CMYK", (4, 3)).save(cmyk)
     flt = tmp_path / "f.tif"
     Image.fromarray(np.zeros((3, 4), np.float32)).save(flt)
-    rgb16 = tmp_path / "rgb16.png"
-    _png16_rgb(rgb16, RNG.integers(0, 65536, size=(3, 4, 3)))
     junk = tmp_path / "junk.png"
     junk.write_bytes(b"not an image at all")
     cases = [(la, "2-channel grey + alpha"), (cmyk, "CMYK"), (flt, "floating-point"),
-             (rgb16, "16-bit colour"), (junk, "a readable PNG, JPEG or TIFF image")]
+             (junk, "a readable PNG, JPEG or TIFF image")]
     for p, why in cases:
         with pytest.raises(ValueError) as ei:
             read_screenshot(p, func="load_targets", param="directory (x.png)")
