@@ -2,11 +2,13 @@
 the cameras, image size, background and transfer function of a ParaView state
 (:func:`dvr.io.paraview_state.scene_doc_from_paraview`), ``--camera FILE.pvcc`` adding
 the cameras of ParaView camera files. The scene is checked (it must load) and written
-atomically; prints its path."""
+atomically; prints its path, and warns when the view shows the orientation axes (an
+overlay to mask in ``dvr fit``)."""
 
 from __future__ import annotations
 
 import argparse
+import warnings
 from pathlib import Path
 
 from ..errors import bad
@@ -46,5 +48,10 @@ def run(args) -> int:
     doc = scene_doc_from_paraview(state, args.volume, out, cams, knots=args.knots, func=_F)
     scene_from_dict(doc, out.absolute().parent)  # the scene must load before it is written
     save_scene(doc, out)
+    if state.orientation_axes:
+        warnings.warn(f"{Path(args.state).name} shows the orientation axes "
+                      "(OrientationAxesVisibility = 1): leave them out of the fit with "
+                      "dvr fit --mask-rect VIEW:x0,y0,x1,y1 (or hide them before the screenshots)",
+                      stacklevel=2)
     print(Path(out))
     return 0

@@ -112,6 +112,8 @@ class ParaViewState:
         sample_distance: the representation's fixed sample distance (world units), or
             None when it has none or adjusts it automatically.
         path: the file read.
+        orientation_axes: whether the first view shows the orientation axes
+            (``OrientationAxesVisibility``, on by default): an overlay in its screenshots.
     """
 
     cameras: list
@@ -122,6 +124,7 @@ class ParaViewState:
     unit_distance: float
     sample_distance: float | None
     path: Path
+    orientation_axes: bool = False
 
     @property
     def value_range(self) -> tuple:
@@ -312,8 +315,9 @@ def read_paraview_state(path) -> ParaViewState:
                 opac = _rescaled(pts, rgb[0], rgb[-4])
             else:
                 opac = pts
+    axes = bool(v0.scalar("OrientationAxesVisibility", 1.0))
     return ParaViewState(cams, tuple(float(x) for x in bg), rgb, space, opac, float(u),
-                         None if sd is None else float(sd), p)
+                         None if sd is None else float(sd), p, axes)
 
 
 def _rescaled(pts, lo, hi) -> list:

@@ -5,6 +5,7 @@ point where the projection says, ``dvr scene-from-paraview`` and its one-line er
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,7 @@ def test_state_numbers():
     assert s.rgb_points[:4] == [10.0, 0.231373, 0.298039, 0.752941] and len(s.rgb_points) == 12
     assert s.opacity_points == [10.0, 0.0, 0.5, 0.0, 40.0, 0.2, 0.5, 0.0, 110.0, 0.8, 0.5, 0.0]
     assert s.unit_distance == U and s.sample_distance is None and s.value_range == (10.0, 110.0)
+    assert s.orientation_axes is True
     cam = c.to_camera(32, 24)
     assert cam.projection == "pinhole" and cam.fov == 32.0 and (cam.width, cam.height_px) == (32, 24)
 
@@ -117,8 +119,12 @@ def test_cli_writes_a_scene_that_loads(tmp_path, capsys):
     np.save(vol, 10 + 100 * _blob_volume((8.0, 7.0, 6.0)).data)
     out = tmp_path / "scene" / "pv.toml"
     out.parent.mkdir()
-    assert main(["scene-from-paraview", str(PVSM), "--volume", str(vol), "--out", str(out),
-                 "--camera", str(PVCC), "--knots", "16"]) == 0
+    with pytest.warns(UserWarning) as rec:
+        assert main(["scene-from-paraview", str(PVSM), "--volume", str(vol), "--out", str(out),
+                     "--camera", str(PVCC), "--knots", "16"]) == 0
+    assert [str(w.message) for w in rec] == [
+        "volume_view.pvsm shows the orientation axes (OrientationAxesVisibility = 1): leave them "
+        "out of the fit with dvr fit --mask-rect VIEW:x0,y0,x1,y1 (or hide them before the screenshots)"]
     assert capsys.readouterr().out.strip() == str(out)
     sc = load_scene(out)
     assert sc.doc["volume"]["path"] == "../vol/blob.npy" and sc.doc["volume"]["box"] == "points"
@@ -132,8 +138,14 @@ def test_cli_writes_a_scene_that_loads(tmp_path, capsys):
     # again without --overwrite: refused; with it: replaced
     assert main(["scene-from-paraview", str(PVSM), "--volume", str(vol), "--out", str(out)]) == 2
     assert "--overwrite" in capsys.readouterr().err
-    assert main(["scene-from-paraview", str(PVSM), "--volume", str(vol), "--out", str(out),
-                 "--overwrite"]) == 0
+    no_axes = _edit(tmp_path, '<Element index="0" value="1"/>\n        <Domain name="bool" '
+                              'id="4242.OrientationAxesVisibility.bool"/>',
+                    '<Element index="0" value="0"/>\n        <Domain name="bool" '
+                    'id="4242.OrientationAxesVisibility.bool"/>')
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no axes: no warning
+        assert main(["scene-from-paraview", str(no_axes), "--volume", str(vol), "--out", str(out),
+                     "--overwrite"]) == 0
     assert len(load_scene(out).cameras) == 1
 
 
