@@ -15,8 +15,12 @@ length in the box: a homogeneous medium with κ_scale gives the targets' mean op
 c̄ the mean emitted RGB of those pixels: an opaque medium of colour c̄). The flat start is
 q = q_scale and κ = κ_scale at every knot. Only pixels whose alpha residual has a weight
 > 0 give ā; targets without alpha (RGB screenshots: alpha weight 0, ``fit.targets``) take
-ā = mean(d)/max(d) clipped to [0.05, 0.95] instead, d = max_c |RGB − background| per hit
-pixel (the largest change from the background counts as opaque).
+ā = mean(d)/max(d) clipped to [:data:`RGB_START_OPACITY`, 0.95] instead, d =
+max_c |RGB − background| per hit pixel (the largest change from the background counts as
+opaque). The floor ā ≥ 0.5 starts such fits from a fairly opaque medium: without the alpha
+residual nothing holds κ up, and from a nearly transparent start the test scene's fits
+(``tests/fit/test_screenshot_targets.py``, on dark, grey-blue and white backgrounds)
+drove κ to 0 at most knots, where from ā = 0.5 they reached the targets.
 
 Residuals (all training views, pixels whose ray hits the volume box: the others do not
 depend on the TF, they only add a constant to the loss): ``w·(RGB − RGB*)/peak`` and
@@ -78,7 +82,10 @@ from .sampling import (HIST_BINS, sample_histogram, series_sample_histogram,
 from .synthetic import SyntheticTargets
 from .targets import Targets, check_images, fibonacci_views, heldout_cameras, peak_radiance, read_targets
 
-__all__ = ["FitProblem"]
+__all__ = ["FitProblem", "RGB_START_OPACITY"]
+
+#: targets without alpha: the flat start's mean opacity ā is at least this
+RGB_START_OPACITY = 0.5
 
 
 @dataclass
@@ -262,7 +269,7 @@ class FitProblem:
         else:  # no alpha: how far from the background, relative to the largest change
             d = np.abs(tg[:, :3] - bg).max(axis=1)
             h_c = h & (wts[:, :3].max(axis=1) > 0)
-            a_mean = float(np.clip(d[h_c].mean() / max(float(d[h_c].max()), 1e-12), 0.05, 0.95))
+            a_mean = float(np.clip(d[h_c].mean() / max(float(d[h_c].max()), 1e-12), RGB_START_OPACITY, 0.95))
         L_mean = float(self.rays.segment_lengths[h].mean())
         self.k_scale = float(-np.log1p(-a_mean) / max(L_mean, 1e-12))
         alpha = tg[:, 3:4] if h_a.any() else a_mean

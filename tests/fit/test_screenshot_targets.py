@@ -62,12 +62,12 @@ def _start_doc(doc, with_images=None):
     return d
 
 
-def _fit(tmp_path, name, doc, *extra):
+def _fit(tmp_path, name, doc, *extra, init="scene", steps=10):
     sp = tmp_path / f"{name}.toml"
     sp.write_bytes(tomli_w.dumps(doc).encode())
     out = tmp_path / name
-    argv = ["fit", str(sp), "--out", str(out), "--knots", str(R), "--no-progress", "--init", "scene",
-            "--max-steps", "10", "--heldout", "0", *extra]
+    argv = ["fit", str(sp), "--out", str(out), "--knots", str(R), "--no-progress", "--init", init,
+            "--max-steps", str(steps), "--heldout", "0", *extra]
     assert main(argv) == 0
     fitted = np.stack([read_exr(out / "fitted" / f"view_{i:03d}.exr") for i in range(4)])
     return fitted, json.loads((out / "metrics.json").read_text())
@@ -88,15 +88,25 @@ def test_read_png_targets_exact_and_alpha_unused(tmp_path, truth):
 
 
 def test_fit_png_targets_on_a_background_to_quantisation_level(tmp_path, truth):
-    """8-bit RGB screenshots named by the scene's [[camera]] image (no --targets)."""
+    """8-bit RGB screenshots named by the scene's [[camera]] image (no --targets), fitted
+    from the flat start (no prior; about 50 iterations reach the 8-bit level)."""
     doc, _, imgs, codes = truth
     _write_views(tmp_path / "shots", codes)
     names = [f"shots/view_{i:03d}.png" for i in range(4)]
-    fitted, m = _fit(tmp_path, "scene_images", _start_doc(doc, names))
+    fitted, m = _fit(tmp_path, "scene_images", _start_doc(doc, names), "--smoothness", "0",
+                     init="flat", steps=70)
+    assert psnr(fitted, codes / 255.0) >= 50 and psnr(fitted, imgs) >= 50
+    assert m["problem"]["quantisation"] == 1 / 255 and m["problem"]["views"] == 4
+
+
+def test_fit_png_targets_from_the_scene_transfer(tmp_path, truth):
+    """The same targets in a --targets folder, from a start far off (the true TF × 0.6)."""
+    doc, _, imgs, codes = truth
+    fitted, _ = _fit(tmp_path, "from_scene", _start_doc(doc), "--targets",
+                     str(_write_views(tmp_path / "tg", codes)))
     start = np.stack(scene_from_dict(_start_doc(doc)).render())
     assert psnr(start, imgs) < 30  # the start is far off
     assert psnr(fitted, codes / 255.0) >= 45 and psnr(fitted, imgs) >= 45
-    assert m["problem"]["quantisation"] == 1 / 255 and m["problem"]["views"] == 4
 
 
 def test_mask_rect_removes_a_painted_overlay(tmp_path, truth):
