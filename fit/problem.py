@@ -18,9 +18,9 @@ q = q_scale and κ = κ_scale at every knot. Only pixels whose alpha residual ha
 ā = mean(d)/max(d) clipped to [:data:`RGB_START_OPACITY`, 0.95] instead, d =
 max_c |RGB − background| per hit pixel (the largest change from the background counts as
 opaque). The floor ā ≥ 0.5 starts such fits from a fairly opaque medium: without the alpha
-residual nothing holds κ up, and from a nearly transparent start the test scene's fits
-(``tests/fit/test_screenshot_targets.py``, on dark, grey-blue and white backgrounds)
-drove κ to 0 at most knots, where from ā = 0.5 they reached the targets.
+residual nothing holds κ up, and from a nearly transparent start, fits of the tiny scene of
+``tests/fit`` tried on dark, grey-blue and white backgrounds drove κ to 0 at most knots,
+where from ā = 0.5 they reached the targets.
 
 Residuals (all training views, pixels whose ray hits the volume box: the others do not
 depend on the TF, they only add a constant to the loss): ``w·(RGB − RGB*)/peak`` and
