@@ -70,8 +70,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
            "have no alpha), one format per folder (default: the scene's [[camera]] image files "
            "if it names them, else render them from the scene's transfer function, a synthetic study)")
     a("--targets-encoding", choices=("linear", "srgb"), default=None,
-      help="how 8/16-bit target values map to radiance: linear (v/255, as VTK, ParaView and 3D "
-           "Slicer write them: no gamma) or srgb (the sRGB EOTF); default: linear (EXR is always linear)")
+      help="how 8/16-bit target values v map to radiance: linear (v/255 or v/65535, as VTK, "
+           "ParaView and 3D Slicer write them: no gamma) or srgb (the sRGB EOTF); default: linear "
+           "(EXR is always linear)")
     a("--mask", metavar="FILE",
       help="pixels to fit: a PNG for every view, or a folder of mask_000.png ... (one per view); "
            "non-zero = use the pixel (default: every pixel)")
@@ -102,7 +103,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
            "or 'auto': chosen by the Gauss-Newton evidence; 0: no prior (unseen knots fixed)")
     a("--noise", type=float, metavar="SIGMA",
       help="the targets' per-pixel noise standard deviation relative to the peak radiance "
-           "(default: estimated from the residuals)")
+           "(default: estimated from the residuals); for 8/16-bit targets never below their "
+           "rounding noise, step/sqrt(12) (step = 1/255 for 8 bits)")
     a("--loss", choices=LOSSES, default="l2",
       help="image loss: l2, or huber / cauchy for outliers such as hot pixels")
     a("--target-renderer", choices=RENDERERS, default="dvr",
