@@ -252,3 +252,39 @@ def test_fit_cli_bad_input_is_one_line(tmp_path, truth, capsys, scene_file):
     assert main(["fit", str(sp3), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "parameter 'scene [[camera]].image[0]' got" in err and "a.png" in err, err
+
+
+def test_scene_image_key(tmp_path, truth):
+    from dvr.io import load_scene, save_scene
+
+    doc, _, _, codes = truth
+    _write_views(tmp_path / "shots", codes)
+    d = _start_doc(doc, [f"shots/view_{i:03d}.png" for i in range(4)])
+    (tmp_path / "a").mkdir()
+    sp = tmp_path / "a" / "s.toml"
+    d["volume"] = doc["volume"]
+    for c in d["camera"]:
+        c["image"] = "../" + c["image"]
+    sp.write_bytes(tomli_w.dumps(d).encode())
+    sc = load_scene(sp)
+    assert sc.camera_images == [(tmp_path / "shots" / f"view_{i:03d}.png").resolve() for i in range(4)]
+    save_scene(sc, tmp_path / "copy.toml")  # written relative to the new file's folder
+    assert [c["image"] for c in load_scene(tmp_path / "copy.toml").doc["camera"]] == \
+        [f"shots/view_{i:03d}.png" for i in range(4)]
+    with_views = dict(d, views=doc["views"])
+    with pytest.raises(ValueError, match=r"parameter '\[views\]' got 'a \[views\] table'; valid: no "
+                                         r"\[views\] in a scene whose cameras name their target images"):
+        scene_from_dict(with_views, tmp_path / "a")
+    d["camera"][1]["image"] = ""
+    with pytest.raises(ValueError, match=r"parameter '\[\[camera\]\]\[1\]\.image' got ''; valid: an image "
+                                         r"file path"):
+        scene_from_dict(d, tmp_path / "a")
+
+
+def test_mask_folder_missing_a_view(tmp_path):
+    (tmp_path / "m").mkdir()
+    Image.new("L", (24, 24), 1).save(tmp_path / "m" / "mask_000.png")
+    with pytest.raises(FileNotFoundError, match=r"mask_weights\(\): parameter '--mask' got .*; valid: a "
+                                                r"directory with mask_000\.png … mask_002\.png .*missing: "
+                                                r"\['mask_001\.png', 'mask_002\.png'\]"):
+        mask_weights(3, 24, 24, mask=tmp_path / "m")

@@ -203,3 +203,14 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys):
     assert main(["scene-from-paraview", str(PVSM), "--volume", str(vol), "--out",
                  str(tmp_path / "o.txt")]) == 2
     assert "ending in .toml" in capsys.readouterr().err
+
+
+def test_palette_background_warns(tmp_path):
+    p = _edit(tmp_path, '<Element index="0" value="0"/>\n        <Domain name="bool" '
+                        'id="4242.UseColorPaletteForBackground.bool"/>',
+              '<Element index="0" value="1"/>\n        <Domain name="bool" '
+              'id="4242.UseColorPaletteForBackground.bool"/>')
+    with pytest.warns(UserWarning, match=r"read_paraview_state\(\): bad_0\.pvsm: the view takes its "
+                                         r"background from the colour palette .* using its Background "
+                                         r"property \[0\.1, 0\.2, 0\.3\]"):
+        assert read_paraview_state(p).background == (0.1, 0.2, 0.3)
