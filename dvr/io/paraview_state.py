@@ -355,8 +355,10 @@ def _volume_representation(f, p, view: _Proxy, proxies) -> _Proxy:
 # ---------------------------------------------------------------------------------------
 # a dvr scene
 # ---------------------------------------------------------------------------------------
-#: dvr's step (fraction of the smallest spacing) when the state fixes no sample distance
-DEFAULT_STEP = 0.5
+#: dvr's step (fraction of the smallest spacing) when the state fixes no sample distance:
+#: VTK's GPU ray caster with AutoAdjustSampleDistances (ParaView's default) samples every
+#: smallest world voxel spacing in a full-quality render
+DEFAULT_STEP = 1.0
 
 
 def scene_doc_from_paraview(state: ParaViewState, volume, scene_path, cameras=(),
@@ -367,11 +369,14 @@ def scene_doc_from_paraview(state: ParaViewState, volume, scene_path, cameras=()
     ``scene_path``, ``range`` = the lookup table's range, ``box = "points"`` (VTK's
     convention: the box spans the outer voxel centres); ``[render] background`` = the
     view's ``Background``; ``step`` = the state's sample distance / the smallest voxel
-    spacing when it fixes one, else :data:`DEFAULT_STEP` (VTK's GPU ray caster adjusts its
-    sample distance automatically, to one voxel spacing at full quality; dvr integrates
-    each step exactly for a linear κ, and half a voxel keeps it close to the continuous
-    integral both approximate); ``[transfer]`` = :meth:`ParaViewState.transfer` at
-    ``knots`` knots (the fit's start, ``dvr fit --init scene``)."""
+    spacing when it fixes one (``AutoAdjustSampleDistances`` off), else
+    :data:`DEFAULT_STEP` = 1: VTK's GPU ray caster, adjusting its sample distance
+    automatically as ParaView has it by default, samples every smallest world voxel
+    spacing in a full-quality render (``vtkOpenGLGPUVolumeRayCastMapper``), and a dvr step
+    δ equal to VTK's sample distance d composites the same sum (dvr's segment adds
+    T·(q/κ)·(1 − e^{−κδ}), VTK's sample T·c·α_d with α_d = 1 − e^{−κd}), so the screenshots'
+    own sampling is modelled; ``[transfer]`` = :meth:`ParaViewState.transfer` at ``knots``
+    knots (the fit's start, ``dvr fit --init scene``)."""
     import os
 
     from .volumes import load_volume

@@ -14,7 +14,7 @@ import pytest
 from dvr import TransferFunction, Volume, render
 from dvr.cli import main
 from dvr.io import load_scene, read_paraview_camera, read_paraview_state
-from dvr.io.paraview_state import DEFAULT_STEP
+from dvr.io.paraview_state import DEFAULT_STEP, scene_doc_from_paraview
 
 DATA = Path(__file__).parent / "data"
 PVSM = DATA / "volume_view.pvsm"
@@ -77,6 +77,16 @@ def test_uninitialised_opacity_range_is_rescaled_and_sample_distance(tmp_path):
     s = read_paraview_state(p)
     np.testing.assert_allclose(s.opacity_points[::4], [10.0, 40.0, 110.0], rtol=1e-15)
     assert s.sample_distance == 0.3
+    # the fixed sample distance in world units becomes dvr's step in units of the smallest
+    # spacing: 0.3 / 0.5 = 0.6
+    import nrrd
+
+    vol = tmp_path / "v.nrrd"
+    nrrd.write(str(vol), np.zeros((4, 5, 6), np.float32), {"spacings": [0.5, 0.75, 2.0]})
+    doc = scene_doc_from_paraview(s, vol, tmp_path / "s.toml")
+    assert doc["render"]["step"] == pytest.approx(0.6, rel=1e-12)
+    assert scene_doc_from_paraview(read_paraview_state(PVSM), vol, tmp_path / "s.toml")[
+        "render"]["step"] == 1.0  # automatic: one (smallest) voxel spacing
 
 
 def _blob_volume(center, shape=(13, 15, 17), sigma=1.0):
@@ -129,7 +139,7 @@ def test_cli_writes_a_scene_that_loads(tmp_path, capsys):
     sc = load_scene(out)
     assert sc.doc["volume"]["path"] == "../vol/blob.npy" and sc.doc["volume"]["box"] == "points"
     assert sc.volume.value_range == (10.0, 110.0) and (sc.width, sc.height) == (32, 24)
-    assert sc.settings.background == (0.1, 0.2, 0.3) and sc.settings.step == DEFAULT_STEP
+    assert sc.settings.background == (0.1, 0.2, 0.3) and sc.settings.step == DEFAULT_STEP == 1.0
     assert len(sc.cameras) == 2 and sc.cameras[1].projection == "orthographic"
     assert sc.cameras[1].height == 16.0 and sc.cameras[0].fov == 32.0
     want = read_paraview_state(PVSM).transfer(16)
