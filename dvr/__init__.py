@@ -33,12 +33,12 @@ _LAZY = {
     "load_volume": "dvr.io", "load_transfer": "dvr.io", "save_transfer": "dvr.io",
     "read_exr": "dvr.io", "write_exr": "dvr.io", "write_png": "dvr.io",
     "from_paraview": "dvr.io", "to_paraview": "dvr.io", "read_csv": "dvr.io",
-    "write_csv": "dvr.io", "read_screenshot": "dvr.io", "read_paraview_state": "dvr.io",
-    "read_paraview_camera": "dvr.io",
+    "write_csv": "dvr.io",
     "render_mode": "dvr.modes", "MODES": "dvr.modes",
     "preintegrate": "dvr.modes.preintegration",
     "DrjitRenderer": "dvr.jax", "jax_render_vjp": "dvr.jax", "jax_render_jvp": "dvr.jax",
     "gradcheck": "dvr.verify.gradcheck",
+    "read_screenshot": "dvr.io", "read_paraview_state": "dvr.io", "read_paraview_camera": "dvr.io",
 }
 
 

@@ -21,11 +21,11 @@ COMMANDS = {
     "gradcheck": ("dvr.cli.gradcheck", "check Dr.Jit images and gradients against the JAX reference"),
     "crosscheck": ("dvr.cli.crosscheck", "compare with Mitsuba 3 (Monte Carlo) on a scene"),
     "mitsuba-scene": ("dvr.cli.mitsuba_scene", "export a scene as a Mitsuba 3 scene (XML + .vol grids)"),
-    "report": ("fit.report_cli", "rebuild a fit's report.html from its run folder"),
-    "sweep": ("fit.sweep_cli", "independent fits over a grid of dvr fit options, with a summary table"),
     "scene-from-paraview": ("dvr.cli.scene_from_paraview",
                             "a dvr scene with the cameras, background and transfer function of a "
                             "ParaView state (.pvsm) and camera files (.pvcc)"),
+    "report": ("fit.report_cli", "rebuild a fit's report.html from its run folder"),
+    "sweep": ("fit.sweep_cli", "independent fits over a grid of dvr fit options, with a summary table"),
 }
 
 

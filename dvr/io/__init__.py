@@ -14,13 +14,13 @@
 """
 
 from .files import as_path, atomic_path, atomic_write_bytes, existing_file
-from .images import (auto_exposure, read_exr, read_exr_channels, srgb_encode, tonemap, write_exr,
-                     write_png)
 from .paraview_state import (ParaViewCamera, ParaViewState, read_paraview_camera,
                              read_paraview_state, scene_doc_from_paraview)
+from .screenshots import SCREENSHOT_SUFFIXES, Screenshot, read_screenshot, srgb_decode
+from .images import (auto_exposure, read_exr, read_exr_channels, srgb_encode, tonemap, write_exr,
+                     write_png)
 from .presets import (from_paraview, kappa_to_opacity, opacity_to_kappa, read_csv, to_paraview,
                       write_csv, write_paraview)
-from .screenshots import SCREENSHOT_SUFFIXES, Screenshot, read_screenshot, srgb_decode
 from .scene import Scene, load_scene, read_scene_doc, save_scene, scene_from_dict
 from .transfers import TRANSFER_SUFFIXES, load_transfer, read_toml, save_transfer
 from .volumes import (VOLUME_SUFFIXES, load_volume, read_npy, read_nrrd, read_vol, read_volume_file,
