@@ -36,9 +36,9 @@ _LAZY = {
     "write_csv": "dvr.io",
     "render_mode": "dvr.modes", "MODES": "dvr.modes",
     "preintegrate": "dvr.modes.preintegration",
+    "read_screenshot": "dvr.io", "read_paraview_state": "dvr.io", "read_paraview_camera": "dvr.io",
     "DrjitRenderer": "dvr.jax", "jax_render_vjp": "dvr.jax", "jax_render_jvp": "dvr.jax",
     "gradcheck": "dvr.verify.gradcheck",
-    "read_screenshot": "dvr.io", "read_paraview_state": "dvr.io", "read_paraview_camera": "dvr.io",
 }
 
 
