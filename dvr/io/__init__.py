@@ -3,6 +3,9 @@
 - ``files.py`` — :func:`atomic_path`, :func:`atomic_write_bytes`;
 - ``images.py`` — OpenEXR (:func:`read_exr`, :func:`write_exr`), PNG (:func:`write_png`)
   and tone mapping;
+- ``screenshots.py`` — 8/16-bit PNG, JPEG, TIFF as linear floats (:func:`read_screenshot`);
+- ``paraview_state.py`` — cameras, background and transfer function of ParaView state
+  (``.pvsm``) and camera (``.pvcc``) files (:func:`read_paraview_state`);
 - ``volumes.py`` — NRRD, ``.npy`` and Mitsuba ``.vol`` (:func:`load_volume`);
   ``vtkfiles.py`` VTK image data (``.vti``, legacy ``.vtk``) and the lazy VTK import;
 - ``transfers.py`` — TOML, ParaView JSON and CSV transfer functions
@@ -14,6 +17,9 @@
 """
 
 from .files import as_path, atomic_path, atomic_write_bytes, existing_file
+from .paraview_state import (ParaViewCamera, ParaViewState, read_paraview_camera,
+                             read_paraview_state, scene_doc_from_paraview)
+from .screenshots import SCREENSHOT_SUFFIXES, Screenshot, read_screenshot, srgb_decode
 from .images import (auto_exposure, read_exr, read_exr_channels, srgb_encode, tonemap, write_exr,
                      write_png)
 from .presets import (Loss, export_colors, from_paraview, kappa_to_opacity, opacity_to_kappa,
@@ -25,12 +31,14 @@ from .volumes import (VOLUME_SUFFIXES, load_volume, read_npy, read_nrrd, read_vo
                       save_vol, write_vol)
 from .vtkfiles import VTKMissing, import_vtk, read_vti, read_vtk_legacy
 
-__all__ = ["Loss", "Scene", "SlicerProperty", "TRANSFER_SUFFIXES", "VOLUME_SUFFIXES", "VTKMissing",
-           "as_path", "atomic_path", "atomic_write_bytes", "auto_exposure", "existing_file",
-           "export_colors", "from_paraview", "import_vtk", "kappa_to_opacity", "load_scene",
-           "load_transfer", "load_volume", "opacity_to_kappa", "read_csv", "read_exr",
-           "read_exr_channels", "read_npy", "read_nrrd", "read_scene_doc", "read_slicer_preset",
-           "read_toml", "read_vol", "read_volume_file", "read_vp", "read_vti", "read_vtk_legacy",
-           "save_scene", "save_transfer", "save_vol", "scene_from_dict", "srgb_encode",
+__all__ = ["Loss", "ParaViewCamera", "ParaViewState", "SCREENSHOT_SUFFIXES", "Scene", "Screenshot",
+           "SlicerProperty", "TRANSFER_SUFFIXES", "VOLUME_SUFFIXES", "VTKMissing", "as_path",
+           "atomic_path", "atomic_write_bytes", "auto_exposure", "existing_file", "export_colors",
+           "from_paraview", "import_vtk", "kappa_to_opacity", "load_scene", "load_transfer",
+           "load_volume", "opacity_to_kappa", "read_csv", "read_exr", "read_exr_channels",
+           "read_npy", "read_nrrd", "read_paraview_camera", "read_paraview_state", "read_scene_doc",
+           "read_screenshot", "read_slicer_preset", "read_toml", "read_vol", "read_volume_file",
+           "read_vp", "read_vti", "read_vtk_legacy", "save_scene", "save_transfer", "save_vol",
+           "scene_doc_from_paraview", "scene_from_dict", "srgb_decode", "srgb_encode",
            "to_paraview", "to_slicer", "tonemap", "write_csv", "write_exr", "write_paraview",
            "write_png", "write_vol", "write_vp"]
