@@ -85,7 +85,7 @@ class DrjitRenderer:
         self.m = types()
         rays = self.rays
         if rays is None:
-            rays = Rays.from_cameras(self.cameras, self.volume, self.settings.jitter_seed)
+            rays = Rays.for_settings(self.cameras, self.volume, self.settings)
         self.rays = rays if self.keep is None else rays.subset(self.keep, self.volume)
         self.n = self.rays.count
         self._cache = None

@@ -220,7 +220,7 @@ def render(volume: Volume, tf: TransferFunction, cameras, settings: RenderSettin
             raise bad("render", "only", only, f"camera indices in [0, {len(cams)})")
         only = [i % len(cams) for i in only]
         single = False
-    rays = Rays.from_cameras(cams, volume, s.jitter_seed, only=only)
+    rays = Rays.for_settings(cams, volume, s, only=only)
     cams = cams if only is None else [cams[i] for i in only]
     warn_blind_cameras(rays, cams)
     with dr.suspend_grad():

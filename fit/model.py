@@ -245,7 +245,7 @@ class SeriesRenderer:
                                                keep=keep, rays=rays))]
         else:
             if rays is None:
-                rays = Rays.from_cameras(cams, vols[0], getattr(settings, "jitter_seed", None))
+                rays = Rays.for_settings(cams, vols[0], settings)
             ray_vol = np.repeat(vv, [c.pixels for c in cams])
             sel = np.arange(rays.count) if keep is None else np.arange(rays.count)[keep]
             self.parts = []

@@ -245,7 +245,7 @@ class FitProblem:
     # -- derived quantities -----------------------------------------------------------
     def _prepare(self):
         vol = self.volume
-        self.rays = Rays.from_cameras(self.cameras, vol, self.settings.jitter_seed)
+        self.rays = Rays.for_settings(self.cameras, vol, self.settings)
         # rays whose pixel has weight 0 in every channel carry no residual: not rendered
         # (a pixel mask, or a random subset of the pixels for a cheaper fit)
         self.hit = self.rays.hit.copy()

@@ -60,7 +60,8 @@ class ReferenceBlocks:
 
         def render(q, k, o, d, xi):
             return reference.render_rays(grid, q, k, o, d, spacing=vol.spacing,
-                                         origin=vol.origin, box=vol.box, step_length=problem.step_length,
+                                         origin=vol.origin, box=vol.box, samples=st.samples,
+                                         step_length=problem.step_length,
                                          background=st.background,
                                          jitter=xi if jitter else None,
                                          early_termination=st.early_termination)

@@ -68,12 +68,16 @@ def tile_ids(problem, ray_index) -> np.ndarray:
     return out
 
 
-def fine_step_images(problem, q, k) -> np.ndarray:
+def fine_step_images(problem, q, k) -> np.ndarray | None:
     """RGBA ``(n_hit, 4)`` of the training rays that hit the box, at half the fit's step
-    (the Richardson partner of the module docstring), in the order of the residuals."""
+    (the Richardson partner of the module docstring), in the order of the residuals; None
+    for ``samples = "vtk"``, whose steps are those of the target renderer by construction
+    (there is no finer quadrature the targets could have)."""
     from .model import SeriesRenderer
 
     st = problem.settings
+    if st.samples != "midpoints":
+        return None
     vols = getattr(problem, "volumes", None) or [problem.volume]
     vview = getattr(problem, "view_volumes", None) or [0] * len(problem.cameras)
     r = SeriesRenderer(vols, problem.cameras, vview, problem.knots, st.with_(step=st.step / 2.0),

@@ -73,6 +73,10 @@ key                      meaning (unit)                                         
 ``background``           RGB radiance behind the volume (>= 0)                  [0, 0, 0]
 ``jitter_seed``          integer seed of per-ray jitter offsets; absent: none   none
 ``early_termination``    stop a ray when T < ε, ε in [0, 1); absent: off        off
+``samples``              where the steps sit: ``"midpoints"`` (dvr) or ``"vtk"``     midpoints
+                         (the samples of VTK's GPU ray caster, ``t_in + k·Δ``;
+                         with ``step`` = VTK's sample distance / smallest
+                         spacing, dvr then sums exactly what VTK sums)
 =======================  =====================================================  ==========
 
 ``[[camera]]`` — repeatable (an array of tables), one view each:
@@ -130,6 +134,7 @@ import numpy as np
 from ..analytic import ANALYTIC_FIELDS, ANALYTIC_SERIES, analytic_field, analytic_series
 from ..errors import bad
 from ..model import Camera, RenderSettings, TransferFunction, Volume, fibonacci_sphere, orbit
+from ..model.settings import SAMPLES
 from ..model.volume import BOXES
 from ..render import render
 from .transfers import read_toml
@@ -143,7 +148,8 @@ _VOLUME_KEYS = ("path", "paths", "glob", "analytic", "shape", "steps", "blobs", 
 _SOURCES = ("path", "paths", "glob", "analytic")
 _ANALYTIC_ONLY = ("shape", "steps", "blobs", "radius", "softness")
 _ANALYTIC_KEYS = {k: ("shape",) + v for k, v in {**ANALYTIC_FIELDS, **ANALYTIC_SERIES}.items()}
-_RENDER_KEYS = ("width", "height", "step", "background", "jitter_seed", "early_termination")
+_RENDER_KEYS = ("width", "height", "step", "background", "jitter_seed", "early_termination",
+                "samples")
 _CAMERA_KEYS = ("eye", "target", "up", "projection", "fov", "height", "volume", "image")
 _VIEWS_KEYS = ("kind", "count", "distance", "distance_world", "target", "elevation",
                "azimuth", "projection", "fov", "height", "volumes")
@@ -287,6 +293,8 @@ class Scene:
             rend["jitter_seed"] = st.jitter_seed
         if st.early_termination is not None:
             rend["early_termination"] = st.early_termination
+        if st.samples != "midpoints":
+            rend["samples"] = st.samples
         doc["render"] = rend
         cams = []
         for i, c in enumerate(self.cameras):
@@ -611,6 +619,13 @@ def scene_from_dict(doc: dict, base_dir=".") -> Scene:
     if "early_termination" in r:
         ert = _number("[render].early_termination", r["early_termination"], lo=0, hi=1,
                       hi_open=True, what="a transmittance threshold in [0, 1)")
+    samples = r.get("samples", "midpoints")
+    if samples not in SAMPLES:
+        raise bad(_F, "[render].samples", samples, f"one of {list(SAMPLES)}: dvr's step midpoints, "
+                                                   "or the sample positions of VTK's GPU ray caster")
+    if samples != "midpoints" and seed is not None:
+        raise bad(_F, "[render].jitter_seed", seed, "absent with samples = 'vtk' (VTK's samples "
+                                                    "sit at fixed positions)")
 
     cams, cam_vol = [], []
     ctabs = doc.get("camera", [])
@@ -629,7 +644,8 @@ def scene_from_dict(doc: dict, base_dir=".") -> Scene:
             cam_vol += [v] * len(generated)
     if not cams:
         raise bad(_F, "scene", sorted(doc), "at least one view: a [[camera]] table or a [views] table")
-    settings = RenderSettings(step=step, background=bg, jitter_seed=seed, early_termination=ert)
+    settings = RenderSettings(step=step, background=bg, jitter_seed=seed, early_termination=ert,
+                              samples=samples)
     return Scene(volume, tf, cams, W, H, settings, None, doc, base, volumes, cam_vol, images)
 
 

@@ -107,9 +107,44 @@ class Rays:
             xi = np.concatenate([full[starts[i]:starts[i + 1]] for i in idx])
         return Rays(o, d, volume, xi)
 
+    @staticmethod
+    def for_settings(cameras, volume: Volume, settings, only=None) -> "Rays":
+        """:meth:`from_cameras` with the jitter of ``settings`` (a
+        :class:`dvr.RenderSettings`), the steps placed as its ``samples`` say
+        (:meth:`placed`)."""
+        rays = Rays.from_cameras(cameras, volume, settings.jitter_seed, only=only)
+        return rays.placed(settings.samples, volume.step_length(settings.step))
+
+    def placed(self, samples: str, step_length: float) -> "Rays":
+        """These rays with their steps placed as ``samples`` says: ``"midpoints"`` leaves
+        them; ``"vtk"`` moves each hit ray's interval ``[t_in, t_out]`` to
+        ``[t_in + Δ/2, t_in + (n + ½)·Δ]``, ``n = max(⌊(t_out − t_in)/Δ⌋, 1)``, so that the
+        marcher's n steps of Δ = ``step_length`` are centred on the samples
+        ``t_in + k·Δ`` (k = 1 … n) of VTK's GPU ray caster (``docs/vtk.md``; beyond the
+        box the field is clamped, as VTK's texture is). Needs no jitter."""
+        if samples == "midpoints":
+            return self
+        if samples != "vtk":
+            raise bad("Rays.placed", "samples", samples, "'midpoints' or 'vtk'")
+        if np.any(self.xi != 0):
+            raise bad("Rays.placed", "samples", samples, "'midpoints' for jittered rays (VTK's "
+                                                         "samples sit at fixed positions)")
+        d = float(step_length)
+        out = Rays.__new__(Rays)
+        out.__dict__.update(self.__dict__)
+        out.cache = {}
+        hit = self.hit
+        n = np.maximum(np.floor(self.segment_lengths / d), 1.0)
+        out.t_start = np.where(hit, self.t_start + 0.5 * d, self.t_start)
+        out.t_far = np.where(hit, self.t_start + (n + 0.5) * d, self.t_start)
+        return out
+
     def subset(self, keep, volume: Volume) -> "Rays":
-        """The rays selected by the boolean mask or index array ``keep``, in order."""
-        return Rays(self.origins[keep], self.directions[keep], volume, self.xi[keep])
+        """The rays selected by the boolean mask or index array ``keep``, in order (their
+        intervals as they are)."""
+        out = Rays(self.origins[keep], self.directions[keep], volume, self.xi[keep])
+        out.t_start, out.t_far = self.t_start[keep], self.t_far[keep]
+        return out
 
     @property
     def hit(self) -> np.ndarray:

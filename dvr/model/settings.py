@@ -12,6 +12,11 @@ field                  meaning (unit)                                           
 ``early_termination``  stop a ray once T < ε, ε in [0, 1); None: off                     None
 ``double``             march in float64 (finite-difference checks); float32 otherwise  False
 ``max_steps_per_ray``  refuse a render whose longest ray would take more steps         10⁶
+``samples``            where the steps sit on a ray: ``"midpoints"`` (dvr: steps of Δ  midpoints
+                       from the box entry, sampled at their midpoints) or ``"vtk"``
+                       (VTK's GPU ray caster: samples at ``t_in + k·Δ``,
+                       ``k = 1 … max(⌊L/Δ⌋, 1)``, each the midpoint of a step of Δ;
+                       :meth:`dvr.Rays.placed`)
 =====================  ==============================================================  =========
 
 A ray of length L takes about ``L/Δ + 1`` steps; :meth:`RenderSettings.check_steps` turns a
@@ -27,7 +32,10 @@ from dataclasses import dataclass, replace
 
 from ..errors import bad
 
-__all__ = ["RenderSettings", "MAX_STEPS_PER_RAY"]
+__all__ = ["RenderSettings", "MAX_STEPS_PER_RAY", "SAMPLES"]
+
+#: the sample placements of ``RenderSettings.samples`` (module docstring)
+SAMPLES = ("midpoints", "vtk")
 
 #: default bound on the steps of one ray (override with ``max_steps_per_ray``)
 MAX_STEPS_PER_RAY = 1_000_000
@@ -47,6 +55,7 @@ class RenderSettings:
     early_termination: float | None = None
     double: bool = False
     max_steps_per_ray: int = MAX_STEPS_PER_RAY
+    samples: str = "midpoints"
 
     def __post_init__(self):
         f = "RenderSettings"
@@ -73,6 +82,12 @@ class RenderSettings:
         n = self.max_steps_per_ray
         if isinstance(n, bool) or not isinstance(n, numbers.Integral) or not (1 <= n < 2 ** 31):
             raise bad(f, "max_steps_per_ray", n, "an integer in [1, 2**31)")
+        if self.samples not in SAMPLES:
+            raise bad(f, "samples", self.samples, f"one of {list(SAMPLES)} (dvr's step midpoints, or "
+                                                  "VTK's GPU ray caster's sample positions)")
+        if self.samples == "vtk" and seed is not None:
+            raise bad(f, "jitter_seed", seed, "None with samples = 'vtk' (VTK's samples sit at fixed "
+                                              "positions; jitter moves them)")
         object.__setattr__(self, "step", float(s))
         object.__setattr__(self, "background", bg)
         object.__setattr__(self, "jitter_seed", None if seed is None else int(seed))
@@ -108,4 +123,5 @@ class RenderSettings:
     def as_dict(self) -> dict:
         return {"step": self.step, "background": list(self.background),
                 "jitter_seed": self.jitter_seed, "early_termination": self.early_termination,
-                "double": self.double, "max_steps_per_ray": self.max_steps_per_ray}
+                "double": self.double, "max_steps_per_ray": self.max_steps_per_ray,
+                "samples": self.samples}

@@ -313,7 +313,7 @@ def render_preintegrated(volume: Volume, tf: TransferFunction, cameras, settings
     """Images (list of float32 ``(H, W, 4)``) of the pre-integrated EA model."""
     cams, _ = cameras_list("render_preintegrated", cameras)
     s = resolve_settings("render_preintegrated", settings, **overrides)
-    rays = Rays.from_cameras(cams, volume, s.jitter_seed)
+    rays = Rays.for_settings(cams, volume, s)
     with dr.suspend_grad():
         out = render_preintegrated_rays(volume, tf.emission, tf.absorption, rays, s,
                                         resolution=resolution, samples=samples)

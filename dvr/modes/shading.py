@@ -202,7 +202,7 @@ def render_shaded(volume: Volume, tf: TransferFunction, cameras, settings=None,
     cams, _ = cameras_list("render_shaded", cameras)
     sh_kw = {k: options.pop(k) for k in list(options) if k in Shading.__dataclass_fields__}
     s = resolve_settings("render_shaded", settings, **options)
-    rays = Rays.from_cameras(cams, volume, s.jitter_seed)
+    rays = Rays.for_settings(cams, volume, s)
     with dr.suspend_grad():
         out = render_shaded_rays(volume, tf.emission, tf.absorption, rays, s, Shading(**sh_kw))
     return split_views(rgba_numpy(out), cams)

@@ -79,7 +79,7 @@ def render_stats(mode: str, volume: Volume, tf: TransferFunction, cameras, setti
     cams, _ = cameras_list("render_stats", cameras)
     s = resolve_settings("render_stats", settings, **overrides)
     m = types(s.double)
-    rays = Rays.from_cameras(cams, volume, s.jitter_seed)
+    rays = Rays.for_settings(cams, volume, s)
     st = MarchSettings.of(volume, tf.knots, s)
     key = keys[mode]
     with dr.suspend_grad():

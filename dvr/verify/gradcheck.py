@@ -85,10 +85,11 @@ class _Problem:
     def __init__(self, volume, tf, cameras, settings: RenderSettings, seed):
         self.volume, self.tf, self.cameras = volume, tf, list(cameras)
         self.settings = settings
-        self.rays = Rays.from_cameras(self.cameras, volume, settings.jitter_seed)
+        self.rays = Rays.for_settings(self.cameras, volume, settings)
         self.W = np.random.default_rng(seed).random((self.rays.count, 4)).astype(np.float32)
         self.step_length = volume.step_length(settings.step)
         self.kw = dict(spacing=volume.spacing, origin=volume.origin, box=volume.box,
+                       samples=settings.samples,
                        step_length=self.step_length, background=settings.background,
                        jitter=self.rays.xi if settings.jitter_seed is not None else None,
                        early_termination=settings.early_termination)

@@ -267,9 +267,9 @@ def _march_ray(p0, d, L, xi, grid, emission, absorption, origin, spacing, delta,
     return C, T
 
 
-@partial(jax.jit, static_argnames=("max_steps", "chunk", "use_et", "points"))
+@partial(jax.jit, static_argnames=("max_steps", "chunk", "use_et", "points", "vtk"))
 def _render_core(grid, emission, absorption, origins, directions, xi, origin, spacing,
-                 delta, background, eps, *, max_steps, chunk, use_et, points):
+                 delta, background, eps, *, max_steps, chunk, use_et, points, vtk):
     dt = grid.dtype
     nz, ny, nx = grid.shape
     inset = 0.5 if points else 0.0  # box "points": the outer voxel centres
@@ -280,6 +280,10 @@ def _render_core(grid, emission, absorption, origins, directions, xi, origin, sp
     hit = t_far > t_start  # NaN-safe: a NaN comparison is a miss
     t_start = jnp.where(hit, t_start, jnp.zeros_like(t_start))
     L = jnp.where(hit, t_far - t_start, jnp.zeros_like(t_start))
+    if vtk:  # VTK's samples t_in + kΔ, k = 1..max(⌊L/Δ⌋, 1), as the midpoints of steps of Δ
+        n = jnp.maximum(jnp.floor(L / delta), 1.0)
+        t_start = jnp.where(hit, t_start + 0.5 * delta, t_start)
+        L = jnp.where(hit, n * delta, L)
     p0 = origins + t_start[:, None] * directions
 
     march = partial(_march_ray, grid=grid, emission=emission, absorption=absorption,
@@ -307,12 +311,15 @@ def _render_core(grid, emission, absorption, origins, directions, xi, origin, sp
 
 def render_rays(s_grid, emission, absorption, origins, directions, *, spacing, origin,
                 step_length, background=(0.0, 0.0, 0.0), jitter=None, early_termination=None,
-                max_steps=None, dtype=None, chunk_size=DEFAULT_CHUNK, box="cells"):
+                max_steps=None, dtype=None, chunk_size=DEFAULT_CHUNK, box="cells",
+                samples="midpoints"):
     """Render rays through an s grid with the quadrature of ``docs/theory.md`` section 5.
 
     Per ray: slab intersection with the box ``[origin, origin + (nx, ny, nz)·spacing]``
     (``box = "cells"``) or ``[origin + ½·spacing, origin + (n − ½)·spacing]`` (``"points"``,
-    the outer voxel centres);
+    the outer voxel centres); with ``samples = "vtk"`` the interval ``[t_in, t_out]`` of a
+    hit ray becomes ``[t_in + Δ/2, t_in + (n + ½)Δ]``, ``n = max(⌊(t_out − t_in)/Δ⌋, 1)``
+    (VTK's GPU ray caster's samples at the step midpoints, ``dvr.Rays.placed``);
     ``t_start = max(t_near, 0)``; a miss (``t_far ≤ t_start``) gives the background with
     alpha 0. Boundaries ``b_0 = t_start``, ``b_i = min(t_start + (i − ξ)Δ, t_far)``
     (i ≥ 1); step i spans ``[b_i, b_{i+1}]``, length ``δ_i``, sample at the midpoint; steps
@@ -338,6 +345,7 @@ def render_rays(s_grid, emission, absorption, origins, directions, *, spacing, o
             emission and absorption).
         chunk_size: rays per chunk (static; bounds reverse-mode memory).
         box: ``"cells"`` or ``"points"`` (:class:`dvr.Volume`'s box conventions).
+        samples: ``"midpoints"`` or ``"vtk"`` (:class:`dvr.RenderSettings`' placements).
 
     Returns:
         ``(N, 4)`` RGBA of ``dtype``. Differentiable (``jax.grad``, ``jax.jvp``) w.r.t.
@@ -370,6 +378,8 @@ def render_rays(s_grid, emission, absorption, origins, directions, *, spacing, o
             raise ValueError(f"render_rays(): jitter got shape {xi.shape}; valid: ({N},)")
     if box not in ("cells", "points"):
         raise ValueError(f"render_rays(): box got {box!r}; valid: 'cells' or 'points'")
+    if samples not in ("midpoints", "vtk"):
+        raise ValueError(f"render_rays(): samples got {samples!r}; valid: 'midpoints' or 'vtk'")
     step_length = float(step_length)
     if not (math.isfinite(step_length) and step_length > 0):
         raise ValueError(f"render_rays(): step_length got {step_length}; valid: a world length > 0")
@@ -381,11 +391,13 @@ def render_rays(s_grid, emission, absorption, origins, directions, *, spacing, o
     bg = jnp.broadcast_to(jnp.asarray(background, dt), (3,))
     return _render_core(grid, q_k, k_k, o, d, xi, jnp.asarray(origin, dt), jnp.asarray(sp, dt),
                         jnp.asarray(step_length, dt), bg, eps, max_steps=int(max_steps),
-                        chunk=int(max(1, chunk_size)), use_et=use_et, points=box == "points")
+                        chunk=int(max(1, chunk_size)), use_et=use_et, points=box == "points",
+                        vtk=samples == "vtk")
 
 
 def render(volume, tf, camera, *, step=0.5, background=(0.0, 0.0, 0.0), jitter=None,
-           early_termination=None, dtype=jnp.float32, max_steps=None) -> np.ndarray:
+           early_termination=None, dtype=jnp.float32, max_steps=None,
+           samples="midpoints") -> np.ndarray:
     """Render ``volume`` (:class:`dvr.volume.Volume`) with ``tf``
     (:class:`dvr.transfer.TransferFunction`) from ``camera`` (:class:`dvr.camera.Camera`).
 
@@ -404,5 +416,5 @@ def render(volume, tf, camera, *, step=0.5, background=(0.0, 0.0, 0.0), jitter=N
                       spacing=volume.spacing, origin=volume.origin,
                       step_length=volume.step_length(step), background=background,
                       jitter=jitter, early_termination=early_termination,
-                      max_steps=max_steps, dtype=dt, box=volume.box)
+                      max_steps=max_steps, dtype=dt, box=volume.box, samples=samples)
     return np.asarray(out).reshape(camera.height_px, camera.width, 4)

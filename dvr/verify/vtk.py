@@ -37,7 +37,7 @@ import numpy as np
 from ..errors import bad, finite_array
 from ..io.vtkfiles import import_vtk
 from ..model import Camera, Rays, RenderSettings, TransferFunction, Volume
-from ..render import cameras_list, render_rays, split_views
+from ..render import cameras_list, render
 
 __all__ = ["vtk_image_data", "vtk_volume_property", "render_vtk", "matched_settings",
            "vtk_rays", "render_matched", "psnr", "MAPPERS", "TF_SAMPLES"]
@@ -297,8 +297,8 @@ def matched_settings(volume: Volume, sample_distance: float, *, background=(0.0,
     """``(volume, settings)`` for a dvr render that matches VTK's: the volume in the
     ``"points"`` box (VTK's), and :class:`dvr.RenderSettings` with the step Δ = d (``step =
     d / min(spacing)``), ``background`` and early termination at ε = 1/255 (VTK stops a ray
-    once A > 1 − 1/255). Render with :func:`render_matched` to also place the samples
-    where VTK's GPU mapper does (:func:`vtk_rays`)."""
+    once A > 1 − 1/255), the samples where VTK's GPU mapper puts them (``samples =
+    "vtk"``, :func:`vtk_rays`)."""
     f = "matched_settings"
     if not isinstance(volume, Volume):
         raise bad(f, "volume", volume, "a dvr.Volume")
@@ -306,43 +306,29 @@ def matched_settings(volume: Volume, sample_distance: float, *, background=(0.0,
             and sample_distance > 0):
         raise bad(f, "sample_distance", sample_distance, "a length > 0 in world units")
     st = RenderSettings(step=float(sample_distance) / min(volume.spacing), background=background,
-                        early_termination=1.0 - VTK_OPACITY_THRESHOLD)
+                        early_termination=1.0 - VTK_OPACITY_THRESHOLD, samples="vtk")
     return volume.with_box("points"), st
 
 
 def vtk_rays(cameras, volume: Volume, sample_distance: float) -> Rays:
-    """The rays of ``cameras`` through ``volume``'s ``"points"`` box, each interval moved so
-    that dvr's steps of Δ = d are centred on VTK's GPU samples ``t_in + k·d``:
-    ``[t_in + d/2, t_in + (n + ½)·d]`` with ``n = max(⌊(t_out − t_in)/d⌋, 1)`` samples
-    (VTK always takes its first sample; beyond the box both clamp to the edge value)."""
+    """The rays of ``cameras`` through ``volume``'s ``"points"`` box with dvr's steps of
+    Δ = d centred on VTK's GPU samples ``t_in + k·d`` (``Rays.placed(\"vtk\", d)``:
+    ``[t_in + d/2, t_in + (n + ½)·d]`` with ``n = max(⌊(t_out − t_in)/d⌋, 1)`` samples;
+    VTK always takes its first sample, and beyond the box both clamp to the edge value)."""
     cams, _ = cameras_list("vtk_rays", cameras)
     vol, _ = matched_settings(volume, sample_distance)  # checks volume and sample_distance
-    d = float(sample_distance)
-    rays = Rays.from_cameras(cams, vol)
-    hit = rays.hit
-    n = np.maximum(np.floor(rays.segment_lengths / d), 1.0)
-    t_in = rays.t_start
-    rays.t_start = np.where(hit, t_in + 0.5 * d, t_in)
-    rays.t_far = np.where(hit, t_in + (n + 0.5) * d, t_in)
-    return rays
+    return Rays.from_cameras(cams, vol).placed("vtk", float(sample_distance))
 
 
 def render_matched(volume: Volume, tf: TransferFunction, cameras, *, sample_distance: float,
                    background=(0.0, 0.0, 0.0)) -> list:
-    """dvr's images (float32 ``(H, W, 4)``, one per camera) at VTK's conventions:
-    :func:`matched_settings` and the sample placement of :func:`vtk_rays`."""
+    """dvr's images (float32 ``(H, W, 4)``, one per camera) at VTK's conventions
+    (:func:`matched_settings`: the points box, Δ = d, VTK's sample positions)."""
     if not isinstance(tf, TransferFunction):
         raise bad("render_matched", "tf", tf, "a dvr.TransferFunction")
     cams, _ = cameras_list("render_matched", cameras)
     vol, st = matched_settings(volume, sample_distance, background=background)
-    rays = vtk_rays(cams, vol, sample_distance)
-    from ..march import rgba_numpy
-
-    import drjit as dr
-
-    with dr.suspend_grad():
-        out = render_rays(vol, tf.emission, tf.absorption, rays, st)
-    return split_views(rgba_numpy(out), cams)
+    return render(vol, tf, cams, st)
 
 
 def psnr(image, reference, peak: float | None = None) -> float:

@@ -85,9 +85,10 @@ def test_the_conventions_matter():
     ref = V.render_vtk(vol, tf, cams, sample_distance=d)
     matched = V.render_matched(vol, tf, cams, sample_distance=d)
     pts, st = V.matched_settings(vol, d)
-    assert pts.box == "points" and st.step * min(vol.spacing) == pytest.approx(d)
-    midpoint = dvr.render(pts, tf, cams, st)
-    cells = dvr.render(vol.with_box("cells"), tf, cams, st)
+    assert pts.box == "points" and st.samples == "vtk" and st.step * min(vol.spacing) == pytest.approx(d)
+    mid_st = st.with_(samples="midpoints")
+    midpoint = dvr.render(pts, tf, cams, mid_st)
+    cells = dvr.render(vol.with_box("cells"), tf, cams, mid_st)
     for i in range(len(cams)):
         good, mid, bad = (V.psnr(ref[i], x[i]) for x in (matched, midpoint, cells))
         print(f"\n  ct_chest view {i}: matched {good:.1f} dB, dvr's midpoints {mid:.1f} dB, "
