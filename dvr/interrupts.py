@@ -20,6 +20,13 @@ command goes on, and a count of the presses:
 When a :func:`sigint_to_flag` block ends inside a :func:`sigint_policy` block, the mode
 becomes ``"defer"`` (not ``"raise"``): from then on a result exists, and the code that
 saves and writes it may not be interrupted.
+
+SIGTERM (what ``timeout``, ``docker stop`` and SLURM send) and SIGHUP (the terminal went
+away) take the same handler: the same path as Ctrl-C, except that in ``"flag"`` mode they
+stop at once (as a second Ctrl-C: the sender may follow with SIGKILL after a few seconds,
+so the fit does not finish its iteration first) — the best result is written either way.
+The exit status is then 128 + the signal's number (:attr:`Sigint.status`: 143 for
+SIGTERM, 129 for SIGHUP, 130 for Ctrl-C), as a shell reports a process killed by it.
 """
 
 from __future__ import annotations
@@ -29,11 +36,16 @@ import sys
 import threading
 from contextlib import contextmanager
 
-__all__ = ["Sigint", "sigint_policy", "sigint_to_flag", "sigint_deferred", "is_interrupt"]
+__all__ = ["SIGNALS", "Sigint", "sigint_policy", "sigint_to_flag", "sigint_deferred", "is_interrupt"]
 
 _STOP_NOTE = "[fit] Ctrl-C: stopping after this iteration (again to stop at once)"
-_ABORT_NOTE = "[fit] Ctrl-C: stopping now; writing the best result"
-_DEFER_NOTE = "[fit] Ctrl-C: writing the result first; exit status 130 follows"
+_ABORT_NOTE = "[fit] {sig}: stopping now; writing the best result"
+_DEFER_NOTE = "[fit] {sig}: writing the result first; exit status {status} follows"
+
+#: the signals handled (SIGINT first); SIGHUP where the platform has it
+SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
+_NAMES = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM",
+          getattr(signal, "SIGHUP", -1): "SIGHUP"}
 
 
 class Sigint:
@@ -46,24 +58,37 @@ class Sigint:
         self.flag: dict | None = None
         self.presses = 0
         self.deferred = 0
+        self.signum: int | None = None  # the first signal received
+
+    @property
+    def status(self) -> int:
+        """The exit status of a command this handler interrupted: 128 + the number of the
+        first signal received (130 for Ctrl-C, 143 for SIGTERM, 129 for SIGHUP; 130 when
+        none came, e.g. a ``KeyboardInterrupt`` raised by a callback)."""
+        return 128 + (self.signum if self.signum is not None else signal.SIGINT)
 
     def __call__(self, signum, frame):
         self.presses += 1
+        if self.signum is None:
+            self.signum = signum
+        name = _NAMES.get(signum, f"signal {signum}")
         if self.mode == "defer":
             self.deferred += 1
             if self.deferred == 1:
-                print("\n" + _DEFER_NOTE, file=sys.stderr, flush=True)
+                print("\n" + _DEFER_NOTE.format(sig=name, status=self.status), file=sys.stderr,
+                      flush=True)
             return
         if self.mode == "flag":
             flag = self.flag
-            if not flag.get("stop"):
+            if not flag.get("stop") and signum == signal.SIGINT:
                 flag["stop"] = True
                 print("\n" + _STOP_NOTE, file=sys.stderr, flush=True)
                 return
+            flag["stop"] = True
             first_abort = not flag.get("abort")
             flag["abort"] = True
             if first_abort:
-                print("\n" + _ABORT_NOTE, file=sys.stderr, flush=True)
+                print("\n" + _ABORT_NOTE.format(sig=name), file=sys.stderr, flush=True)
         raise KeyboardInterrupt
 
 
@@ -85,14 +110,17 @@ def _mode(mode: str, flag: dict | None = None, after: str | None = None):
         return
     h = _current()
     if h is None:
-        prev = signal.getsignal(signal.SIGINT)
         h = Sigint(mode)
         h.flag = flag
-        signal.signal(signal.SIGINT, h)
+        prev = {s: signal.getsignal(s) for s in SIGNALS}
+        for s in SIGNALS:
+            signal.signal(s, h)
         try:
             yield h
         finally:
-            signal.signal(signal.SIGINT, prev if prev is not None else signal.default_int_handler)
+            for s, p in prev.items():
+                signal.signal(s, p if p is not None else
+                              (signal.default_int_handler if s == signal.SIGINT else signal.SIG_DFL))
         return
     saved = (h.mode, h.flag)
     h.mode, h.flag = mode, flag

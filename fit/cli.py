@@ -27,7 +27,12 @@ is then rebuilt from the files in place (it names the run folder).
 Ctrl-C (``dvr.interrupts``): before the first iteration it stops at once (nothing was
 computed, nothing is written); during the fit the first stops after the current
 iteration and a second one at once; either way the best result is written and the exit
-status is 130. Ctrl-C while the result is written only makes the exit status 130. Prints
+status is 130. Ctrl-C while the result is written only makes the exit status 130. SIGTERM
+and SIGHUP stop at once as a second Ctrl-C does, write the best result the same way and
+exit with 143 and 129. ``--overwrite`` keeps the old run in place until the new one has
+its result: the new checkpoints go to a staging folder, and the old run's files are
+replaced only when the new report is published. The run folder is locked while the fit
+writes it (``dvr.io.rundir.locked``): a second command on it exits 2 naming the pid. Prints
 the run folder and then the report page ``RUN_DIR/report.html``: the last line of stdout
 is the report's path.
 """
@@ -35,7 +40,9 @@ is the report's path.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -226,65 +233,65 @@ def _targets_inside(args, out: Path) -> bool:
 
 
 def run(args, callback=None) -> int:
-    """Run ``dvr fit`` for parsed ``args``: 0 when done, 130 when interrupted (module
+    """Run ``dvr fit`` for parsed ``args``: 0 when done, 130 (143, 129) when interrupted (module
     docstring). Bad input raises (``dvr.cli`` turns it into a message and exit 2)."""
     from .checkpoint import CHECKPOINT_NAME
     from .driver import fit
     from .html_report import write_html
     from dvr.interrupts import sigint_deferred, sigint_policy
     from .report import write_report
-    from dvr.io.rundir import FIT_OWNED, FIT_REPORT, claim, clear, publish, staging
+    from dvr.io.rundir import FIT_OWNED, FIT_REPORT, claim, locked, publish, staging
 
     check_arguments(args)
     workers, address = getattr(args, "workers", None), getattr(args, "ray_address", None)
     if workers is not None or address is not None:
         _check_workers(args, workers)
-    out = claim(_F, "--out", args.out, FIT_OWNED, overwrite=args.overwrite,
-                resume=args.resume, resume_file=CHECKPOINT_NAME)
-    if args.overwrite and _targets_inside(args, out):
-        raise bad(_F, "--overwrite", True, f"a run folder other than the one --targets "
-                                           f"{args.targets!r} lies in (it would be removed)")
-    with sigint_policy() as sig:
-        problem = build_problem(args)
-        if workers is not None:
-            from .model import BLOCK_RAYS, ray_blocks
+    with locked(_F, "--out", args.out):  # no second command writes this folder meanwhile
+        out = claim(_F, "--out", args.out, FIT_OWNED, overwrite=args.overwrite,
+                    resume=args.resume, resume_file=CHECKPOINT_NAME)
+        if args.overwrite and _targets_inside(args, out):
+            raise bad(_F, "--overwrite", True, f"a run folder other than the one --targets "
+                                               f"{args.targets!r} lies in (it would be removed)")
+        with sigint_policy() as sig, contextlib.ExitStack() as stack:
+            problem = build_problem(args)
+            if workers is not None:
+                from .model import BLOCK_RAYS, ray_blocks
 
-            n = len(ray_blocks(problem))
-            if workers > n:
-                raise bad(_F, "--workers", workers, f"at most {n} (the ray blocks of the training "
-                                                    f"views: each view's hit rays in blocks of at "
-                                                    f"most {BLOCK_RAYS}; each worker renders one at least)")
-        if args.overwrite:
-            clear(out, FIT_OWNED)
-        created = not out.exists()
-        out.mkdir(parents=True, exist_ok=True)
-        try:
+                n = len(ray_blocks(problem))
+                if workers > n:
+                    raise bad(_F, "--workers", workers, f"at most {n} (the ray blocks of the training "
+                                                        f"views: each view's hit rays in blocks of at "
+                                                        f"most {BLOCK_RAYS}; each worker renders one at least)")
+            # --overwrite: the new run's checkpoints go to a staging folder, and the old run
+            # stays in place until the new one has its result (published below, all at once)
+            run_dir = stack.enter_context(staging(out, FIT_OWNED)) if args.overwrite else out
             result = fit(problem, args.solver, init=args.init, seed=args.seed,
                          max_steps=args.max_steps, time_budget=args.time_budget,
-                         rtol=args.rtol, atol=args.atol, run_dir=out, resume=args.resume,
+                         rtol=args.rtol, atol=args.atol, run_dir=run_dir, resume=args.resume,
                          callback=callback, progress=not args.no_progress,
                          jacobian=args.jacobian, workers=workers, ray_address=address)
-        except BaseException:
-            if created and not any(out.iterdir()):
-                out.rmdir()  # interrupted or failed before the first checkpoint
-            raise
-        with sigint_deferred():  # nothing interrupts writing the result
-            with staging(out, FIT_REPORT) as stage:
-                m = write_report(stage, result, images=not args.no_images,
-                                 extra={"scene": str(args.scene), "targets": args.targets,
-                                        "argv": list(sys.argv), "cli_options": vars(args)})
-                # the page names its run folder: it is rebuilt from the files in place
-                (stage / m["report"]).unlink(missing_ok=True)
-                publish(stage, out, FIT_REPORT, last=("metrics.json",))
-            write_html(out)
-            line = (f"[fit] {result.solver}: {result.iterations} iterations ({result.status}), "
-                    f"loss {result.best_loss:.4g}")
-            if m.get("heldout"):
-                line += f", held-out PSNR {m['heldout']['psnr']:.2f} dB"
-            if m.get("tf_error"):
-                line += f", TF error κ {m['tf_error']['kappa']:.3g} q {m['tf_error']['q']:.3g}"
-            print(line, file=sys.stderr)
-            print(out)  # the run folder, then the report page: the last line of stdout
-            print(out / m["report"])
+            with sigint_deferred():  # nothing interrupts writing the result
+                with staging(out, FIT_REPORT) as stage:
+                    m = write_report(stage, result, images=not args.no_images,
+                                     extra={"scene": str(args.scene), "targets": args.targets,
+                                            "argv": list(sys.argv), "cli_options": vars(args)})
+                    # the page names its run folder: it is rebuilt from the files in place
+                    (stage / m["report"]).unlink(missing_ok=True)
+                    if run_dir is not out and (run_dir / CHECKPOINT_NAME).is_file():
+                        os.replace(run_dir / CHECKPOINT_NAME, stage / CHECKPOINT_NAME)
+                    publish(stage, out, FIT_OWNED if run_dir is not out else FIT_REPORT,
+                            last=("metrics.json",))
+                write_html(out)
+                line = (f"[fit] {result.solver}: {result.iterations} iterations ({result.status}), "
+                        f"loss {result.best_loss:.4g}")
+                if m.get("heldout"):
+                    line += f", held-out PSNR {m['heldout']['psnr']:.2f} dB"
+                if m.get("tf_error"):
+                    line += f", TF error κ {m['tf_error']['kappa']:.3g} q {m['tf_error']['q']:.3g}"
+                print(line, file=sys.stderr)
+                print(out)  # the run folder, then the report page: the last line of stdout
+                print(out / m["report"])
     late = sig is not None and sig.deferred > 0
-    return 130 if result.status == "interrupted" or late else 0
+    if result.status == "interrupted" or late:
+        return 130 if sig is None else sig.status  # 143 after SIGTERM, 129 after SIGHUP
+    return 0

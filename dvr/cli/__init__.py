@@ -4,7 +4,8 @@ Each command lives in its own module exposing ``add_arguments(parser)`` and
 ``run(args) -> exit status``; it is imported only when chosen, so ``dvr render`` does not
 load Mitsuba or the fitting code. Bad input of any kind (a ``ValueError``, a missing or
 unwritable file, too little memory) becomes a one-line message naming the command and
-exit status 2; Ctrl-C exits with 130.
+exit status 2; Ctrl-C exits with 130, SIGTERM with 143 and SIGHUP with 129
+(``dvr.interrupts``: a fit writes its best result first).
 """
 
 from __future__ import annotations
@@ -96,24 +97,26 @@ def main(argv=None) -> int:
 
 
 def _run(mod, name: str, args) -> int:
-    """``mod.run(args)`` with bad input as a one-line message (2) and Ctrl-C as 130."""
+    """``mod.run(args)`` with bad input as a one-line message (2) and Ctrl-C as 130
+    (SIGTERM 143, SIGHUP 129: :attr:`dvr.interrupts.Sigint.status`)."""
     from ..interrupts import is_interrupt, sigint_policy
 
     with sigint_policy() as sig:
         pressed = (lambda: sig is not None and sig.presses > 0)
+        status = (lambda: 130 if sig is None else sig.status)
         try:
             return int(mod.run(args) or 0)
         except (ValueError, OSError, MemoryError) as e:
             if pressed():
                 print(f"dvr {name}: interrupted", file=sys.stderr)
-                return 130
+                return status()
             print(f"dvr {name}: error: {error_message(e)}", file=sys.stderr)
             return 2
         except (KeyboardInterrupt, RuntimeError) as e:  # RuntimeError: Dr.Jit/JAX-wrapped
             if not (isinstance(e, KeyboardInterrupt) or pressed() or is_interrupt(e)):
                 raise
             print(f"dvr {name}: interrupted", file=sys.stderr)
-            return 130
+            return status()
 
 
 if __name__ == "__main__":

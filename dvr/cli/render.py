@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dvr.io.rundir import RENDER_OWNED, claim, publish, staging
+from dvr.io.rundir import RENDER_OWNED, claim, locked, publish, staging
 
 from ..errors import bad
 from ..io import auto_exposure, load_transfer, read_scene_doc, scene_from_dict, write_exr, write_png
@@ -240,8 +240,9 @@ def write_views(images, out_dir, exposure=None) -> list[Path]:
 def run(args) -> int:
     """Run ``dvr render`` with parsed ``args``; returns 0 (bad input raises, and
     ``dvr.cli`` turns it into a message and exit status 2)."""
-    claim(_F, "--out", args.out, RENDER_OWNED, overwrite=getattr(args, "overwrite", False))
-    images = render_views(args)
-    for p in write_views(images, args.out, getattr(args, "exposure", None)):
-        print(p)
+    with locked(_F, "--out", args.out):  # no second command writes this folder meanwhile
+        claim(_F, "--out", args.out, RENDER_OWNED, overwrite=getattr(args, "overwrite", False))
+        images = render_views(args)
+        for p in write_views(images, args.out, getattr(args, "exposure", None)):
+            print(p)
     return 0

@@ -19,6 +19,15 @@ report and checkpoint, :data:`FIT_OWNED`; ``dvr render`` its ``view_NNN`` images
   moving phase leaves a subset of the new files and no ``metrics.json``: a fit folder
   with a ``metrics.json`` holds one complete report.
 
+- :func:`locked` — while a command writes a folder it holds a lock on it: an exclusive
+  ``fcntl.flock`` on the file :data:`LOCK_NAME` inside it, which holds the writer's pid. A
+  second command on the same folder (started at the same time, or while the first one
+  runs) is refused before any work with a ``ValueError`` naming the folder and the pid
+  that holds it. The lock is taken *before* :func:`claim` looks at the folder, so of two
+  commands started together exactly one writes; the other exits 2. The lock file is
+  removed when the command ends (a killed process leaves it behind; its lock went with
+  the process, and the file does not count as content of the folder).
+
 Leftover staging folders of a crashed command (``.dvr-fit-*``, ``.dvr-render-*``) and
 temporary files of interrupted atomic writes (``.NAME.tmp-*``) are owned too and are
 removed when the folder is claimed.
@@ -27,6 +36,7 @@ removed when the folder is claimed.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import re
 import shutil
@@ -37,8 +47,11 @@ from pathlib import Path
 from dvr.errors import bad
 from dvr.io.files import fsync_dir
 
-__all__ = ["Owned", "FIT_OWNED", "FIT_REPORT", "RENDER_OWNED", "writable_dir", "writable_file", "claim",
-           "clear", "staging", "publish", "owned_files"]
+__all__ = ["Owned", "FIT_OWNED", "FIT_REPORT", "RENDER_OWNED", "LOCK_NAME", "writable_dir",
+           "writable_file", "claim", "clear", "staging", "publish", "owned_files", "locked"]
+
+#: the lock file of a folder a command writes (:func:`locked`)
+LOCK_NAME = ".dvr-lock"
 
 
 class Owned:
@@ -57,6 +70,11 @@ class Owned:
     def is_leftover(self, name: str) -> bool:
         """A staging folder or an atomic write's temporary file left by a crash."""
         return name.startswith(self.staging_prefix) or bool(_TMP.fullmatch(name))
+
+
+def _entries(d: Path) -> list[str]:
+    """The names in ``d`` that count as its content (not the lock file)."""
+    return sorted(e.name for e in d.iterdir() if e.name != LOCK_NAME)
 
 
 #: temporary files of :func:`dvr.io.atomic_path` (``.STEM.tmp-HEX.SUFFIX``)
@@ -163,7 +181,7 @@ def claim(cmd: str, flag: str, folder, owned: Owned, *, overwrite: bool = False,
                       f"a run folder holding {resume_file} (it has none; run without "
                       "--resume first)", FileNotFoundError)
         return d
-    entries = sorted(e.name for e in d.iterdir())
+    entries = _entries(d)
     if entries and not overwrite:
         show = ", ".join(entries[:4]) + (", …" if len(entries) > 4 else "")
         how = ("--resume to continue the run there or --overwrite to start it again"
@@ -230,3 +248,58 @@ def publish(stage, folder, owned: Owned, *, last=(), keep=()) -> list[Path]:
         fsync_dir(d / sub)
     fsync_dir(d)
     return done
+
+
+def _holder(fd: int) -> str:
+    try:
+        text = os.pread(fd, 64, 0).decode("ascii", "replace").strip()
+    except OSError:
+        text = ""
+    return text if text.isdigit() else "unknown"
+
+
+@contextmanager
+def locked(cmd: str, flag: str, folder):
+    """Hold the lock of ``folder`` for the block (module docstring): the folder is created
+    if need be (and removed at the end if it is still empty then), the lock file
+    :data:`LOCK_NAME` in it is locked with ``fcntl.flock`` and holds this process's pid.
+    Another process holding it: ``ValueError`` naming ``cmd``, ``flag``, the folder and
+    that process's pid. Yields the folder as a ``Path``."""
+    d = writable_dir(cmd, flag, folder)
+    created = not d.exists()
+    d.mkdir(parents=True, exist_ok=True)
+    lock = d / LOCK_NAME
+    fd = None
+    try:
+        for _ in range(100):  # the file may be removed by its holder between open and flock
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                pid = _holder(fd)
+                os.close(fd)
+                fd = None
+                raise bad(cmd, flag, str(folder),
+                          f"a folder no other dvr command is writing (process {pid} is writing "
+                          f"it now; wait for it to end, or use another folder)") from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+            fd = None
+        else:  # pragma: no cover - a lock file replaced 100 times in a row
+            raise bad(cmd, flag, str(folder), "a folder whose lock file stays in place")
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield d
+    finally:
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                lock.unlink()
+            os.close(fd)
+        if created:
+            with contextlib.suppress(OSError):  # only if still empty
+                d.rmdir()

@@ -1,0 +1,150 @@
+"""The red team's cases of round 3 in ``dvr fit`` and ``dvr sweep`` (issue 23): nothing lost
+(run folders locked, SIGTERM/SIGHUP write the result, ``--overwrite`` swaps only at the
+end), nothing silently wrong, no traceback, the right flag named.
+
+Everything goes through ``dvr.cli.main`` (the red-team log of ``scripts/red_team.py``
+records these calls) on the tiny scene of ``conftest.py``, unless the case is about the
+Python API.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import tomli_w
+
+from conftest import SCENE
+from dvr.cli import main
+from dvr.io.rundir import LOCK_NAME, locked
+
+R = 8
+
+
+def _scene(tmp_path, name="scene.toml", **over):
+    doc = dict(SCENE, **over)
+    p = tmp_path / name
+    p.write_bytes(tomli_w.dumps(doc).encode())
+    return p
+
+
+def _fit(scene, out, *flags):
+    return main(["fit", str(scene), "--out", str(out), "--knots", str(R), "--no-progress",
+                 *map(str, flags)])
+
+
+def _snapshot(d):
+    return {p.relative_to(d).as_posix(): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def _one_line(capsys, cmd, *words):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err, "nothing printed"
+    last = err[-1]
+    assert last.startswith(f"dvr {cmd}: error: "), last
+    assert "Traceback" not in "\n".join(err)
+    for w in words:
+        assert w in last, (w, last)
+    return last
+
+
+# -- data lost ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("cmd", ["fit", "render"])
+def test_a_folder_being_written_is_refused_naming_the_pid(tmp_path, capsys, cmd):
+    sc = _scene(tmp_path)
+    run = tmp_path / "run"
+    with locked("test", "--out", run):  # another process is writing the folder
+        assert (run / LOCK_NAME).read_text().strip() == str(os.getpid())
+        capsys.readouterr()
+        argv = [cmd, str(sc), "--out", str(run)] + (["--knots", "4", "--max-steps", "1"] if cmd == "fit" else [])
+        assert main(argv) == 2
+        _one_line(capsys, cmd, "'--out'", str(run), f"process {os.getpid()}")
+        assert sorted(p.name for p in run.iterdir()) == [LOCK_NAME]  # nothing written
+    assert not run.exists()  # the lock's folder was made for it and is removed again
+
+
+def test_the_lock_file_of_a_killed_run_does_not_block_the_folder(tmp_path):
+    sc = _scene(tmp_path)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / LOCK_NAME).write_text("999999\n")  # left by a process killed with SIGKILL
+    assert main(["render", str(sc), "--out", str(run)]) == 0
+    assert sorted(p.name for p in run.iterdir()) == sorted(
+        [f"view_{i:03d}.{e}" for i in range(4) for e in ("exr", "png")])
+
+
+def _cmd(*argv):
+    return [sys.executable, "-c", "import sys; from dvr.cli import main; sys.exit(main())", *map(str, argv)]
+
+
+def test_two_renders_started_together_into_one_folder_one_writes(tmp_path):
+    sc = _scene(tmp_path)
+    out = tmp_path / "out"
+    ps = [subprocess.Popen(_cmd("render", sc, "--out", out), stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    res = [(p.wait(timeout=120), p.stderr.read()) for p in ps]
+    codes = sorted(rc for rc, _ in res)
+    assert codes == [0, 2], res
+    err = [e for rc, e in res if rc == 2][0].strip().splitlines()[-1]
+    assert err.startswith("dvr render: error: ") and "'--out'" in err, err
+    assert len(list(out.glob("view_*.exr"))) == 4
+
+
+@pytest.mark.parametrize("sig,status", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+def test_sigterm_and_sighup_mid_fit_write_the_whole_result(tmp_path, sig, status):
+    sc = _scene(tmp_path)
+    out = tmp_path / "run"
+    p = subprocess.Popen(_cmd("fit", sc, "--out", out, "--knots", R, "--heldout", 1, "--solver", "bfgs",
+                              "--max-steps", 100000, "--rtol", 0, "--atol", 0, "--time-budget", 60,
+                              "--no-progress", "--no-images"),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while not (out / "checkpoint.npz").exists() and p.poll() is None and time.monotonic() - t0 < 90:
+        time.sleep(0.02)
+    time.sleep(0.3)
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=90)
+    assert p.returncode == status, err[-2000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "interrupted" and m["iterations"] >= 1
+    for f in ("transfer.toml", "report.html", "fit_tf.png", "fit_loss.png", "checkpoint.npz"):
+        assert (out / f).is_file(), f
+    assert not [e.name for e in out.iterdir() if e.name.startswith(".")]  # no staging, no lock
+
+
+def test_overwrite_keeps_the_old_run_until_the_new_one_has_its_result(tmp_path, monkeypatch, capsys):
+    import fit.driver
+
+    sc = _scene(tmp_path)
+    run = tmp_path / "run"
+    assert _fit(sc, run, "--heldout", 1, "--max-steps", 2) == 0
+    before = _snapshot(run)
+    real = fit.driver.fit
+    seen = {}
+
+    def crashing(problem, solver, **kw):
+        real(problem, solver, **kw)  # the new fit ran and checkpointed ...
+        seen["run_dir"] = kw["run_dir"]
+        seen["ck"] = (kw["run_dir"] / "checkpoint.npz").is_file()
+        raise OSError(28, "No space left on device", str(kw["run_dir"]))  # ... then a crash
+
+    monkeypatch.setattr(fit.driver, "fit", crashing)
+    capsys.readouterr()
+    assert _fit(sc, run, "--heldout", 1, "--max-steps", 3, "--overwrite") == 2
+    assert seen["ck"] and seen["run_dir"] != run  # checkpoints went to a staging folder
+    assert _snapshot(run) == before  # the old run, whole
+    monkeypatch.setattr(fit.driver, "fit", real)
+    assert _fit(sc, run, "--heldout", 0, "--max-steps", 3, "--no-images", "--overwrite") == 0
+    after = _snapshot(run)
+    assert set(after) == {"checkpoint.npz", "metrics.json", "transfer.toml", "fit_tf.png",
+                          "fit_loss.png", "report.html"}, set(after)
+    m = json.loads(after["metrics.json"])
+    assert m["iterations"] == 3 and m["heldout"] is None
+    from fit.checkpoint import load_checkpoint
+
+    assert load_checkpoint(run / "checkpoint.npz")[0]["iteration"] == 3  # the new checkpoint
