@@ -22,9 +22,13 @@ def finite_array(func: str, param: str, x, *, ndim: int | None = None,
                  nonneg: bool = False, dtype=np.float64) -> np.ndarray:
     """Return ``x`` as a finite float array, checking rank and sign."""
     try:
+        raw = np.asarray(x)
+        if raw.dtype.kind in "cSUOVMm" and raw.dtype.kind != "O" or (
+                raw.dtype.kind == "O" and any(isinstance(v, (complex, str, bytes)) for v in raw.flat)):
+            raise TypeError("not real numbers")  # complex would be truncated, text parsed
         a = np.asarray(x, dtype=dtype)
     except (TypeError, ValueError):
-        raise bad(func, param, x, "a numeric array") from None
+        raise bad(func, param, x, "a numeric array (real numbers)") from None
     if ndim is not None and a.ndim != ndim:
         raise bad(func, param, a, f"an array of rank {ndim}")
     if a.size == 0:

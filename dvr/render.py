@@ -92,6 +92,24 @@ class RenderOp(dr.CustomOp):
         return "dvr_render"
 
 
+def _host_values(func, name, x, nonneg=False):
+    """A NumPy array or list ``x`` checked as real finite (and, ``nonneg``, >= 0) values
+    (float64); anything else (a Dr.Jit array) passes as it is: its values are the
+    caller's (a fit's, differentiable), and are not read back here."""
+    if not isinstance(x, (np.ndarray, list, tuple)):
+        return x
+    a = np.asarray(x)
+    if a.dtype.kind not in "fiub" or a.dtype.kind == "b":
+        raise bad(func, name, x, "real numbers (not complex, not text, not bool)")
+    a = a.astype(np.float64)
+    if a.size == 0 or not np.all(np.isfinite(a)):
+        raise bad(func, name, x, "a non-empty array of finite values (it holds NaN or inf)"
+                  if a.size else "a non-empty array")
+    if nonneg and np.any(a < 0):
+        raise bad(func, name, x, f"values >= 0 (per world unit; the smallest is {a.min():g})")
+    return a
+
+
 def _prepare(func, volume, emission, absorption, rays, settings, grid):
     if not isinstance(volume, Volume):
         raise bad(func, "volume", volume, "a dvr.Volume")
@@ -99,14 +117,28 @@ def _prepare(func, volume, emission, absorption, rays, settings, grid):
         raise bad(func, "rays", rays, "a dvr.Rays (e.g. Rays.from_cameras(cameras, volume))")
     s = resolve_settings(func, settings)
     m = types(s.double)
-    q, k = device_floats(m, emission), device_floats(m, absorption)
+    q = device_floats(m, _host_values(func, "emission", emission, nonneg=True))
+    k = device_floats(m, _host_values(func, "absorption", absorption, nonneg=True))
+    for name, x in (("emission", q), ("absorption", k)):
+        if not (dr.is_array_v(x) and dr.depth_v(x) == 1 and type(x).__name__.startswith("Float")):
+            raise bad(func, name, x, f"a Dr.Jit {m.Float.__name__} of knots (or a NumPy array)")
     R = dr.width(k)
     if R < 2 or dr.width(q) != 3 * R:
         raise bad(func, "emission", f"{dr.width(q)} values",
                   f"3·R values for R = {R} absorption knots (R >= 2)")
     st = MarchSettings.of(volume, R, s)
     s.check_steps(float(rays.segment_lengths.max(initial=0.0)), st.step, func)
-    g = device_grid(volume, m) if grid is None else grid
+    if grid is None:
+        g = device_grid(volume, m)
+    elif isinstance(grid, (np.ndarray, list, tuple)):
+        g = m.Float(_host_values(func, "grid", grid).ravel())
+    elif dr.is_array_v(grid) and dr.depth_v(grid) == 1:
+        g = grid
+        if not dr.all(dr.isfinite(dr.detach(g)), axis=None):
+            raise bad(func, "grid", f"{dr.width(g)} values", "finite s values (it holds NaN or inf)")
+    else:
+        raise bad(func, "grid", grid, f"a Dr.Jit {m.Float.__name__} of nz·ny·nx s values, a NumPy "
+                                      "array, or None (the volume's)")
     if dr.width(g) != volume.data.size:
         raise bad(func, "grid", f"{dr.width(g)} values", f"{volume.data.size} voxel values (nz·ny·nx)")
     return m, st, g, pack_table(m, q, k)

@@ -20,7 +20,7 @@ import numpy as np
 from dvr.errors import bad
 from dvr.io import atomic_path
 
-__all__ = ["save_checkpoint", "load_checkpoint", "CHECKPOINT_NAME"]
+__all__ = ["save_checkpoint", "load_checkpoint", "check_checkpoint", "CHECKPOINT_NAME"]
 
 CHECKPOINT_NAME = "checkpoint.npz"
 
@@ -69,5 +69,77 @@ def load_checkpoint(path) -> tuple[dict, dict]:
         raise bad("load_checkpoint", "path", str(path), f"a readable .npz checkpoint ({e})") from e
     if "meta" not in arrays:
         raise bad("load_checkpoint", "path", str(path), "a fit checkpoint (it has no 'meta' entry)")
-    meta = json.loads(str(arrays.pop("meta")))
+    try:
+        meta = json.loads(str(arrays.pop("meta")))
+    except (ValueError, RecursionError) as e:
+        raise bad("load_checkpoint", "path", str(path),
+                  f"a fit checkpoint whose 'meta' entry is JSON (it is not: {e})") from None
+    if not isinstance(meta, dict):
+        raise bad("load_checkpoint", "path", str(path), "a fit checkpoint whose 'meta' entry is "
+                                                        f"a JSON object (it is a {type(meta).__name__})")
     return meta, arrays
+
+
+def _number(x, *, integer=False, low=None) -> bool:
+    if isinstance(x, bool):
+        return False
+    if integer:
+        return isinstance(x, int) and (low is None or x >= low)
+    if isinstance(x, str):  # how save_checkpoint writes ±inf
+        return x in ("inf", "-inf")
+    return isinstance(x, (int, float)) and (low is None or x >= low)
+
+
+#: what :func:`check_checkpoint` asks of meta: key → (what it is, test)
+_META = {
+    "iteration": ("an integer >= 0", lambda x: _number(x, integer=True, low=0)),
+    "best_iteration": ("an integer >= 0", lambda x: _number(x, integer=True, low=0)),
+    "best_loss": ("a number", _number),
+    "lam": ("a number >= 0", lambda x: _number(x, low=0) and x != "-inf"),
+    "n_state": ("an integer >= 0", lambda x: _number(x, integer=True, low=0)),
+}
+_META_OPTIONAL = {
+    "round": ("an integer >= 0", lambda x: _number(x, integer=True, low=0)),
+    "history": ("a list", lambda x: isinstance(x, list) and all(isinstance(h, dict) for h in x)),
+    "rounds": ("a list", lambda x: isinstance(x, list) and all(isinstance(h, dict) for h in x)),
+    "renderer_calls": ("a table of counts",
+                       lambda x: isinstance(x, dict) and all(_number(v, integer=True) for v in x.values())),
+    "solve_seconds": ("a number >= 0", lambda x: _number(x, low=0)),
+    "solve_cpu_seconds": ("a number >= 0", lambda x: _number(x, low=0)),
+    "robust_scale": ("a number > 0 or null",
+                     lambda x: x is None or (_number(x) and not isinstance(x, str) and x > 0)),
+    "gain": ("a number > 0 or null",
+             lambda x: x is None or (_number(x) and not isinstance(x, str) and x > 0)),
+}
+
+
+def check_checkpoint(path, meta: dict, arrays: dict, n_free: int, z_shape: tuple) -> None:
+    """Check that a checkpoint read by :func:`load_checkpoint` holds what a resumed fit
+    needs: the meta keys of :data:`_META` with their types, arrays ``y`` and ``y_best`` of
+    ``n_free`` finite values, ``z_fixed`` of shape ``z_shape`` and ``state_000 …`` up to
+    ``n_state``. Else ``ValueError`` naming ``--resume``, the file and what is wrong."""
+    def no(why):
+        return bad("fit", "resume", str(path), f"a checkpoint a fit can continue from ({why}; "
+                                               "run with --overwrite to start again)")
+
+    for key, (what, ok) in _META.items():
+        if key not in meta:
+            raise no(f"its meta has no {key!r}")
+        if not ok(meta[key]):
+            raise no(f"its meta {key!r} is {meta[key]!r}, not {what}")
+    for key, (what, ok) in _META_OPTIONAL.items():
+        if key in meta and not ok(meta[key]):
+            raise no(f"its meta {key!r} is {str(meta[key])[:40]!r}, not {what}")
+    want = {"y": (n_free,), "y_best": (n_free,), "z_fixed": tuple(z_shape)}
+    want.update({f"state_{i:03d}": None for i in range(meta["n_state"])})
+    for key, shape in want.items():
+        if key not in arrays:
+            raise no(f"it has no array {key!r}")
+        a = arrays[key]
+        if shape is None:
+            continue
+        if a.dtype.kind not in "fiu" or a.shape != shape:
+            raise no(f"its {key!r} is an array of shape {a.shape} and dtype {a.dtype}, "
+                     f"this problem needs shape {shape}")
+        if not np.all(np.isfinite(a)):
+            raise no(f"its {key!r} holds NaN or inf")

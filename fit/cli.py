@@ -147,9 +147,15 @@ def check_arguments(args) -> None:
     if args.knots is None or args.knots < 2:
         raise bad(_F, "--knots", args.knots, "an integer R >= 2")
     _number("--max-steps", args.max_steps, kind=int, low=1)
+    _number("--seed", args.seed, kind=int, what="an integer >= 0 (NumPy's seeds are)")
+    _number("--target-seed", args.target_seed, kind=int, what="an integer >= 0 (NumPy's seeds are)")
     _number("--time-budget", args.time_budget, strict=True, what="seconds > 0")
-    _number("--noise", args.noise, strict=True,
-            what="a standard deviation > 0 relative to the peak")
+    from .problem import NOISE_RANGE
+
+    lo, hi = NOISE_RANGE
+    if args.noise is not None and not (math.isfinite(args.noise) and lo <= args.noise <= hi):
+        raise bad(_F, "--noise", args.noise,
+                  f"a standard deviation from {lo:g} to {hi:g} relative to the peak")
     _number("--target-noise", args.target_noise, what="a standard deviation >= 0")
     _number("--target-step", args.target_step, strict=True,
             what="a finite fraction > 0 of the smallest voxel spacing")

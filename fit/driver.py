@@ -61,7 +61,7 @@ from dvr.march import CompileClock
 from dvr.model import TransferFunction
 
 from .blas import blas_threads
-from .checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
+from .checkpoint import CHECKPOINT_NAME, check_checkpoint, load_checkpoint, save_checkpoint
 from .evidence import evidence, initial_lambda, posterior
 from dvr.interrupts import is_interrupt, sigint_to_flag
 from .metrics import psnr
@@ -141,6 +141,18 @@ def fingerprint(problem: FitProblem, solver: str, init: str, seed: int, jacobian
     return h.hexdigest()
 
 
+def heldout_fingerprint(problem: FitProblem) -> str:
+    """A hash of the held-out views (cameras and target images): a checkpoint records it
+    (meta ``heldout_fingerprint``), and a resumed fit refuses other held-out targets.
+    Kept apart from :func:`fingerprint`, so checkpoints written before it still resume."""
+    h = hashlib.sha1()
+    h.update(repr([(c.eye, c.target, c.up, c.projection, c.fov, c.height, c.width, c.height_px)
+                   for c in problem.heldout]).encode())
+    if problem.heldout_targets is not None:
+        h.update(np.ascontiguousarray(problem.heldout_targets, np.float32).tobytes())
+    return h.hexdigest()
+
+
 def loss_trend(history: list, n: int = 5) -> str:
     """The loss's mean relative change per iteration over the last ``n`` iterations of
     ``history`` (dicts with ``loss``), e.g. ``"-12%/it"``; ``"-"`` before two finite
@@ -169,8 +181,10 @@ def _validate(problem, solver, max_steps, rtol, atol, time_budget, init):
         if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
             raise bad("fit", name, v, "a finite tolerance >= 0")
         out.append(float(v))
-    if time_budget is not None and not (np.isfinite(time_budget) and time_budget > 0):
-        raise bad("fit", "time_budget", time_budget, "seconds > 0 or None")
+    if time_budget is not None and (isinstance(time_budget, bool) or not isinstance(
+            time_budget, (int, float, np.integer, np.floating))
+            or not (np.isfinite(time_budget) and time_budget > 0)):
+        raise bad("fit", "time_budget", time_budget, "seconds > 0 (a number) or None")
     if init not in ("flat", "scene"):
         raise bad("fit", "init", init, "'flat' or 'scene'")
     if solver == "lm_jax" and problem.is_series:
@@ -268,6 +282,12 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
     fp = fingerprint(problem, solver, init, seed,
                      jacobian + (f"/{adam_smooth}/{adam_lr}/{adam_loss}" if "adam" in solver
                                  else ""))
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2 ** 63:
+        raise bad("fit", "seed", seed, "an integer from 0 to 2**63 - 1 (--seed)")
+    if adam_lr is not None and (isinstance(adam_lr, bool) or not isinstance(adam_lr, (int, float))
+                                or not (np.isfinite(adam_lr) and adam_lr > 0)):
+        raise bad("fit", "adam_lr", adam_lr, "a learning rate > 0 or None (the default)")
+    hfp = heldout_fingerprint(problem)
     if patience is None:
         patience = 200 if solver == "bfgs" else 10
     if isinstance(heldout_every, bool) or not isinstance(heldout_every, (int, np.integer)) \
@@ -294,6 +314,13 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
                       f"written by solver {meta0.get('solver')!r}, init {meta0.get('init')!r}, "
                       f"seed {meta0.get('seed')!r} or for another volume, other views, "
                       "targets, knots or settings)")
+        ho_fp = meta0.get("heldout_fingerprint")
+        if ho_fp is not None and ho_fp != hfp:
+            raise bad("fit", "resume", str(ck_path),
+                      "a checkpoint of the same held-out views (these held-out targets or "
+                      "cameras differ from the ones the checkpoint's run was validated on; "
+                      "use --overwrite to start again)")
+        check_checkpoint(ck_path, meta0, arrays0, y0.size, z_fixed.shape)
         z_fixed = np.asarray(arrays0["z_fixed"], dtype=np.float64)
         y0 = np.asarray(arrays0["y"], dtype=np.float64)
 
@@ -450,6 +477,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
                 "best_loss": best["loss"], "best_iteration": best["it"], "history": history,
                 "solve_seconds": solve_s, "solve_cpu_seconds": solve_cpu,
                 "renderer_calls": calls(), "fingerprint": fp, "n_state": len(st),
+                "heldout_fingerprint": hfp,
                 "status": status, "jacobian": jacobian, "gain": runner.gain,
                 "knots": problem.knots, "round": rnd, "lam": lam, "robust_scale": scale,
                 "rounds": round_log}

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dvr.errors import bad
+
 __all__ = ["Evidence", "evidence", "posterior", "initial_lambda", "LAM_RANGE"]
 
 #: λ is kept within this range (a linear truth has ‖Lθ‖ → 0 and would send α to infinity)
@@ -52,6 +54,16 @@ class Evidence:
         return dict(self.__dict__)
 
 
+def _beta(sigma) -> float:
+    """β = 1/σ², refused where it is not a finite positive float64 (σ beyond ~1e±150)."""
+    with np.errstate(over="ignore", divide="ignore", under="ignore"):
+        b = float(1.0 / np.float64(sigma) ** 2) if sigma is not None and sigma > 0 else np.inf
+    if not (np.isfinite(b) and b > 0):
+        raise bad("evidence", "sigma", sigma, "a noise standard deviation whose square is a "
+                                              "finite positive number (about 1e-150 to 1e150)")
+    return b
+
+
 def _trace_term(H, LtL, alpha, beta):
     A = beta * H + alpha * LtL
     scale = float(np.max(np.abs(np.diag(A)))) or 1.0
@@ -71,7 +83,7 @@ def evidence(problem, blocks, theta, lam: float, sigma: float | None = None,
     m, P, N, M = problem.prior.rank, H.shape[0], problem.n_data, problem.n_residuals
     EW = float(np.sum((L @ np.asarray(theta, np.float64).ravel()) ** 2))
     S = max(float(S), 1e-300)
-    beta = 1.0 / sigma ** 2 if sigma is not None else max(N - P, 1) / S
+    beta = _beta(sigma) if sigma is not None else max(N - P, 1) / S
     alpha = (float(lam) if fix_lam else max(float(lam), LAM_RANGE[0])) * M * beta
     it = 0
     for it in range(1, iters + 1):
@@ -114,7 +126,7 @@ def posterior(problem, blocks, theta, lam: float, sigma: float) -> dict:
     "sigma": σ, "lam": λ}``; a knot that neither the images nor the prior constrain has
     infinite sigma."""
     H, _, _ = blocks.theta_system()
-    beta = 1.0 / sigma ** 2
+    beta = _beta(sigma)
     A = beta * H
     if lam > 0:
         L = problem.prior.matrix()

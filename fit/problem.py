@@ -70,6 +70,10 @@ from .targets import check_images, fibonacci_views, heldout_cameras, load_target
 
 __all__ = ["FitProblem"]
 
+#: the per-pixel noise σ a problem accepts, relative to the peak radiance: beyond it σ²
+#: under- or overflows in float64 (the evidence's β = 1/σ²), and no image is that noisy
+NOISE_RANGE = (1e-10, 1e10)
+
 
 @dataclass
 class FitProblem:
@@ -196,19 +200,27 @@ class FitProblem:
 
     @staticmethod
     def _check_noise(f, noise, V, H, W):
+        lo, hi = NOISE_RANGE
         if noise is None:
             return None
         if np.ndim(noise) == 0:
-            if isinstance(noise, bool) or not (np.isfinite(noise) and noise > 0):
-                raise bad(f, "noise", noise, "None (estimated) or a standard deviation > 0 "
-                                            "relative to the peak radiance")
+            try:
+                ok = not isinstance(noise, (bool, str)) and lo <= float(noise) <= hi
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise bad(f, "noise", noise, f"None (estimated) or a standard deviation from {lo:g} "
+                                            f"to {hi:g} relative to the peak radiance")
             return float(noise)
-        a = np.asarray(noise, dtype=np.float64)
+        try:
+            a = np.asarray(noise, dtype=np.float64)
+        except (TypeError, ValueError):
+            a = np.zeros(0)
         if a.shape == (V, H, W):
             a = np.repeat(a[..., None], 4, axis=3)
-        if a.shape != (V, H, W, 4) or not np.all(np.isfinite(a)) or np.any(a <= 0):
-            raise bad(f, "noise", noise, f"a number > 0 or an array of standard deviations > 0 "
-                                         f"of shape ({V}, {H}, {W}) or ({V}, {H}, {W}, 4)")
+        if a.shape != (V, H, W, 4) or not np.all((a >= lo) & (a <= hi)):
+            raise bad(f, "noise", noise, f"a number or an array of standard deviations from {lo:g} "
+                                         f"to {hi:g} of shape ({V}, {H}, {W}) or ({V}, {H}, {W}, 4)")
         return a
 
     @property
@@ -407,6 +419,9 @@ class FitProblem:
         (synthetic): extra orbit views (default 4) around the scene's cameras, see
         :func:`heldout_cameras`. ``smoothness``, ``noise``, ``loss``: as the fields."""
         f = "FitProblem.from_scene"
+        if not hasattr(scene, "cameras") or not hasattr(scene, "volume"):
+            raise bad(f, "scene", scene, "a dvr.io.Scene (a scene file is read by "
+                                         "dvr.io.load_scene(path) first)", TypeError)
         cams = list(scene.cameras)
         scene_cams = cams
         series = list(getattr(scene, "volumes", None) or [scene.volume])

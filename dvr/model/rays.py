@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import bad
-from .camera import intersect_box
+from .camera import Camera, intersect_box
 from .volume import Volume
 
 __all__ = ["Rays", "jitter_offsets", "check_ray_memory", "check_memory", "BYTES_PER_RAY"]
@@ -95,7 +95,21 @@ class Rays:
         """The rays of every camera, concatenated in camera order (row-major per view);
         with ``jitter_seed`` the offsets are drawn for all of them together. ``only``:
         indices of the cameras to keep (their offsets stay those of the full draw)."""
-        cams = list(cameras)
+        f = "Rays.from_cameras"
+        if isinstance(cameras, Camera):
+            cameras = [cameras]
+        try:
+            cams = list(cameras)
+        except TypeError:
+            raise bad(f, "cameras", cameras, "a list of dvr.Camera") from None
+        if not cams:
+            raise bad(f, "cameras", cams, "at least one dvr.Camera")
+        wrong = [i for i, c in enumerate(cams) if not isinstance(c, Camera)]
+        if wrong:
+            raise bad(f, "cameras", cameras, f"a list of dvr.Camera (entry {wrong[0]} is a "
+                                             f"{type(cams[wrong[0]]).__name__})")
+        if not isinstance(volume, Volume):
+            raise bad(f, "volume", volume, "a dvr.Volume")
         idx = range(len(cams)) if only is None else [int(i) for i in only]
         check_ray_memory(sum(cams[i].pixels for i in idx), "Rays.from_cameras")
         o, d = zip(*(cams[i].rays() for i in idx))

@@ -95,15 +95,20 @@ class RenderSettings:
     def check_steps(self, longest_ray: float, step_length: float, where: str = "render") -> int:
         """Steps of a ray of length ``longest_ray`` (world units) at the world step
         ``step_length``; an error naming the numbers when they exceed ``max_steps_per_ray``."""
-        n = math.ceil(longest_ray / step_length) + 1 if longest_ray > 0 else 0
-        if n > self.max_steps_per_ray:
+        if longest_ray <= 0:
+            ratio = 0.0
+        else:  # inf for a step of ~1e-308 or one that underflowed to 0
+            ratio = longest_ray / step_length if step_length > 0 else math.inf
+        if not ratio + 1 <= self.max_steps_per_ray:
+            steps = f"{math.ceil(ratio) + 1:,}" if math.isfinite(ratio) else "more than 1e308"
+            lowest = self.step * ratio / self.max_steps_per_ray if math.isfinite(ratio) else math.inf
             raise bad(where, "step", self.step,
                       f"a step that keeps every ray within max_steps_per_ray = "
                       f"{self.max_steps_per_ray:,} steps (the longest ray, {longest_ray:.4g} "
-                      f"world units, would take {n:,} steps of {step_length:.3g}; use a step "
-                      f">= {self.step * n / self.max_steps_per_ray:.3g} or raise "
+                      f"world units, would take {steps} steps of {step_length:.3g}; use a step "
+                      + (f">= {lowest:.3g}" if math.isfinite(lowest) else "of about 0.5") + " or raise "
                       "max_steps_per_ray, --max-steps-per-ray of dvr render and dvr fit)")
-        return n
+        return math.ceil(ratio) + 1 if longest_ray > 0 else 0  # (finite here)
 
     def as_dict(self) -> dict:
         return {"step": self.step, "background": list(self.background),
