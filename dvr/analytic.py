@@ -60,8 +60,19 @@ DEFAULT_SERIES = (
 ANALYTIC_SERIES = {"blob_series": ("steps", "blobs")}
 
 
-def _coords(shape_xyz):
+def _coords(shape_xyz, where: str = "analytic_field", steps: int = 1):
+    """Coordinates in [-1, 1] of the voxel centres, float64 ``(nz, ny, nx)`` each; the
+    shape (and the ``steps`` float32 fields a series adds) checked against the memory
+    available before anything is allocated."""
+    from .model.rays import check_memory
+
     nx, ny, nz = (int(n) for n in shape_xyz)
+    nvox = nx * ny * nz
+    check_memory(nvox * (8 * 6 + 4 * int(steps)), where, "steps" if steps > 1 else "shape",
+                 f"{int(steps):,} steps of {nx} x {ny} x {nz} voxels" if steps > 1
+                 else f"{nx} x {ny} x {nz} voxels",
+                 "use fewer time steps ([volume] steps) or a smaller shape ([volume] shape)"
+                 if steps > 1 else "use a smaller shape ([volume] shape)")
     ux = 2 * (np.arange(nx) + 0.5) / nx - 1
     uy = 2 * (np.arange(ny) + 0.5) / ny - 1
     uz = 2 * (np.arange(nz) + 0.5) / nz - 1
@@ -143,7 +154,7 @@ def blob_series(steps: int = 4, shape_xyz=(32, 32, 32), blobs=None) -> list[np.n
             or np.any(rows[:, 6] <= 0) or np.any(1 + rows[:, 7] <= 0):
         raise bad("blob_series", "blobs", blobs,
                   "rows [cx, cy, cz, vx, vy, vz, sigma > 0, growth > -1, amplitude]")
-    X, Y, Z = _coords(shape_xyz)
+    X, Y, Z = _coords(shape_xyz, "blob_series", int(steps))
     out = []
     for j in range(int(steps)):
         t = j / (steps - 1) if steps > 1 else 0.0

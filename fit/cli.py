@@ -144,8 +144,12 @@ def _number(flag, v, *, kind=float, low=0.0, strict=False, what=None):
 
 def check_arguments(args) -> None:
     """Validate the numbers of parsed ``args`` (before anything is read or rendered)."""
-    if args.knots is None or args.knots < 2:
-        raise bad(_F, "--knots", args.knots, "an integer R >= 2")
+    from dvr.model import check_knots
+
+    from .problem import check_knots_memory
+
+    check_knots(_F, "--knots", args.knots)
+    check_knots_memory(_F, "--knots", args.knots)
     _number("--max-steps", args.max_steps, kind=int, low=1)
     _number("--seed", args.seed, kind=int, what="an integer >= 0 (NumPy's seeds are)")
     _number("--target-seed", args.target_seed, kind=int, what="an integer >= 0 (NumPy's seeds are)")

@@ -74,6 +74,21 @@ __all__ = ["FitProblem"]
 #: under- or overflows in float64 (the evidence's β = 1/σ²), and no image is that noisy
 NOISE_RANGE = (1e-10, 1e10)
 
+#: float64 matrices of 4R × 4R a fit holds at once (the prior's L and LᵀL, the normal
+#: equations H, the evidence's A and its solve, the posterior's pseudo-inverse)
+KNOT_MATRICES = 6
+
+
+def check_knots_memory(func: str, param: str, knots: int) -> None:
+    """Refuse, before anything is allocated, a knot count R whose 4R × 4R float64 matrices
+    (:data:`KNOT_MATRICES` of them) do not fit in the memory available now; the message
+    says to use fewer knots."""
+    from dvr.model.rays import check_memory
+
+    n = 4 * int(knots)
+    check_memory(KNOT_MATRICES * 8 * n * n, func, param, f"{int(knots):,} knots",
+                 "use fewer knots (--knots)")
+
 
 @dataclass
 class FitProblem:
@@ -134,6 +149,7 @@ class FitProblem:
         self.cameras = cams
         self.width, self.height = int(W), int(H)
         self.knots = check_knots(f, "knots", self.knots)
+        check_knots_memory(f, "knots", self.knots)
         if not isinstance(self.settings, RenderSettings) or self.settings.double:
             raise bad(f, "settings", self.settings, "a dvr.RenderSettings with double=False")
         self.targets = check_images(f, "targets", self.targets, len(cams), H, W)

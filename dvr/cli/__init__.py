@@ -49,7 +49,8 @@ def _top_parser() -> argparse.ArgumentParser:
 def error_message(e: BaseException) -> str:
     """One line for an error that reached the command line."""
     if isinstance(e, MemoryError):
-        return f"out of memory ({str(e) or 'the arrays of this run do not fit'}); use fewer or smaller views"
+        return (f"out of memory ({str(e) or 'the arrays of this run do not fit'}); make the run "
+                "smaller: fewer or smaller views, fewer knots, a smaller volume")
     if isinstance(e, OSError) and e.filename is not None and not str(e).startswith(("load", "read")):
         return f"{e.filename}: {e.strerror or e}"
     return " ".join(str(e).split()) or type(e).__name__

@@ -126,6 +126,7 @@ import numpy as np
 from ..analytic import ANALYTIC_FIELDS, ANALYTIC_SERIES, analytic_field, analytic_series
 from ..errors import bad
 from ..model import Camera, RenderSettings, TransferFunction, Volume, fibonacci_sphere, orbit
+from ..model.camera import check_view_count
 from ..model.volume import BOXES
 from ..render import render
 from .transfers import read_toml
@@ -559,6 +560,7 @@ def _views(t: dict, volume: Volume, W: int, H: int) -> list:
         d = _number(f"{w}.distance", t.get("distance", 2.0), lo=0, lo_open=True,
                     what="a distance > 0 in box diagonals") * volume.diagonal
     tgt = _vec(f"{w}.target", t["target"]) if "target" in t else tuple(volume.center)
+    check_view_count(_F, f"{w}.count", n, W, H)  # before a million cameras are made
     kw = dict(width=W, height_px=H, **_projection(t, w, volume))
     if kind == "orbit":
         el = _number(f"{w}.elevation", t.get("elevation", 20.0), lo=-90, hi=90, lo_open=True,

@@ -98,11 +98,35 @@ class Camera:
         return replace(self, width=int(width), height_px=int(height_px))
 
 
+#: bytes a view takes besides its rays (the Camera and its vectors), rounded up
+BYTES_PER_VIEW = 1024
+
+
+def check_view_count(func: str, param: str, n, width: int = 256, height_px: int = 256) -> int:
+    """``n`` as an int >= 1 whose views of ``width`` × ``height_px`` and their rays fit in
+    the memory available now (``dvr.model.rays.check_memory``), checked before any view is
+    made; the message says to use fewer views. (Where one view alone does not fit, the
+    image size is at fault: that is left to the renderer's check, which names it.)"""
+    from .rays import BYTES_PER_RAY, check_memory
+
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise bad(func, param, n, "an integer number of views >= 1")
+    n = int(n)
+    one = BYTES_PER_VIEW + int(width) * int(height_px) * BYTES_PER_RAY
+    try:  # one view that does not fit is the image size's fault: the renderer names it
+        check_memory(one, func, param, "")
+    except ValueError:
+        return n
+    check_memory(n * one, func, param,
+                 f"{n:,} views of {int(width)} x {int(height_px)}",
+                 f"use fewer views ({param}) or smaller ones")
+    return n
+
+
 def orbit(n: int, target, distance: float, *, elevation: float = 20.0, azimuth: float = 0.0,
           **camera_kw) -> list[Camera]:
     """``n`` views on a circle at ``elevation`` degrees, azimuths ``azimuth + 360°·i/n``."""
-    if int(n) < 1:
-        raise bad("orbit", "n", n, "an integer >= 1")
+    n = check_view_count("orbit", "n", n, camera_kw.get("width", 256), camera_kw.get("height_px", 256))
     if not distance > 0:
         raise bad("orbit", "distance", distance, "a distance > 0")
     t = np.asarray(target, dtype=np.float64)
@@ -117,8 +141,8 @@ def orbit(n: int, target, distance: float, *, elevation: float = 20.0, azimuth: 
 
 def fibonacci_sphere(n: int, target, distance: float, **camera_kw) -> list[Camera]:
     """``n`` views on a Fibonacci sphere: ``z_i = 1 − (2i+1)/n``, ``φ_i = i·π(3 − √5)``."""
-    if int(n) < 1:
-        raise bad("fibonacci_sphere", "n", n, "an integer >= 1")
+    n = check_view_count("fibonacci_sphere", "n", n, camera_kw.get("width", 256),
+                         camera_kw.get("height_px", 256))
     if not distance > 0:
         raise bad("fibonacci_sphere", "distance", distance, "a distance > 0")
     t = np.asarray(target, dtype=np.float64)

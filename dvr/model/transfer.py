@@ -128,8 +128,14 @@ class TransferFunction:
         return TransferFunction(table["emission"], table["absorption"])
 
 
+#: the most knots a transfer function may have (a table of 4R floats; a fit's matrices are
+#: 4R × 4R, so fits are bounded by memory well below this)
+MAX_KNOTS = 65536
+
+
 def check_knots(func: str, param: str, knots) -> int:
-    """``knots`` as an int R >= 2; anything else (2.7, "64", [3], True) is an error."""
-    if isinstance(knots, bool) or not isinstance(knots, numbers.Integral) or knots < 2:
-        raise bad(func, param, knots, "an integer number of knots R >= 2")
+    """``knots`` as an int 2 <= R <= :data:`MAX_KNOTS`; anything else (2.7, "64", [3],
+    True, 1e8) is an error."""
+    if isinstance(knots, bool) or not isinstance(knots, numbers.Integral) or not 2 <= knots <= MAX_KNOTS:
+        raise bad(func, param, knots, f"an integer number of knots R from 2 to {MAX_KNOTS:,}")
     return int(knots)
