@@ -12,8 +12,8 @@ import numpy as np
 from ..errors import bad
 from .files import atomic_path, existing_file
 
-__all__ = ["write_exr", "read_exr", "read_exr_channels", "tonemap", "auto_exposure",
-           "srgb_encode", "write_png"]
+__all__ = ["write_exr", "read_exr", "read_exr_channels", "tonemap",
+           "auto_exposure", "srgb_encode", "write_png"]
 
 
 # ---------------------------------------------------------------------------------------
@@ -87,20 +87,49 @@ def read_exr_channels(path) -> dict:
     return _open_exr("read_exr_channels", path)
 
 
-def read_exr(path) -> np.ndarray:
-    """Read an OpenEXR file (first part) as a float32 array ``(H, W, C)``.
+def _rgba_names(func: str, path, names) -> list[str]:
+    """The channel names of an EXR file that hold R, G, B (and A), in that order, chosen by
+    name, never by position: ``R``, ``G``, ``B``, ``A`` in either case, bare or with one
+    layer prefix (``beauty.R``). The bare layer is taken where it has R, G and B; else the
+    one prefixed layer that has them. Other channels (a depth ``Z``, other layers' AOVs)
+    are not read. No layer with R, G and B, several such layers, or a letter given twice
+    in a layer (``r`` and ``R``) is a ``ValueError`` naming the channels found."""
+    layers: dict[str, dict[str, list[str]]] = {}
+    for n in names:
+        layer, _, base = n.rpartition(".")
+        if base.upper() in ("R", "G", "B", "A") and "." not in layer:
+            layers.setdefault(layer, {}).setdefault(base.upper(), []).append(n)
+    found = ", ".join(sorted(names)[:12]) + (", …" if len(names) > 12 else "")
+    rgb = [ly for ly, ch in layers.items() if all(c in ch for c in "RGB")]
+    if "" in rgb:
+        rgb = [""]
+    if len(rgb) != 1:
+        why = ("no layer with channels R, G and B" if not rgb else
+               f"several layers with R, G and B ({', '.join(sorted(rgb))}); keep one")
+        raise bad(func, "path", str(path), f"an OpenEXR image with channels R, G, B(, A) by name "
+                                           f"(case-insensitive, or as LAYER.R …): {why}; the "
+                                           f"channels found are {found}")
+    ch = layers[rgb[0]]
+    twice = [v for c, v in ch.items() if len(v) > 1]
+    if twice:
+        raise bad(func, "path", str(path), f"one channel per colour (found {' and '.join(twice[0])}); "
+                                           f"the channels found are {found}")
+    return [ch[c][0] for c in "RGBA" if c in ch]
 
-    Channel order: those of ``R, G, B, A`` that are present, in that order, then any other
-    channels sorted by name (an RGBA file gives ``(H, W, 4)`` in R, G, B, A order; an RGB
-    file ``(H, W, 3)``). A missing file raises ``FileNotFoundError``, a corrupt or non-EXR
-    file (or channels of different resolutions) ``ValueError``.
+
+def read_exr(path) -> np.ndarray:
+    """Read an OpenEXR file (first part) as a float32 image ``(H, W, 4)`` (R, G, B, A) or
+    ``(H, W, 3)`` (R, G, B, when it has no alpha).
+
+    Channels are taken by name (:func:`_rgba_names`: ``R``/``r``, …, or ``layer.R``;
+    a depth ``Z`` or other layers are not read), never by their sorted order. A missing
+    file raises ``FileNotFoundError``; a corrupt or non-EXR file, one without R, G, B by
+    name (naming the channels it has), or channels of different resolutions ``ValueError``
+    (:func:`read_exr_channels` reads every channel).
     """
     f = "read_exr"
     chans = _open_exr(f, path)
-    first = [n for n in "RGBA" if n in chans]
-    order = first + sorted(n for n in chans if n not in first)
-    if not order:
-        raise bad(f, "path", str(path), "an OpenEXR file with at least one channel")
+    order = _rgba_names(f, path, list(chans))
     shapes = {chans[n].shape for n in order}
     if len(shapes) != 1 or len(next(iter(shapes))) != 2:
         raise bad(f, "path", str(path), "channels that are all 2-D and of one resolution "
