@@ -18,17 +18,29 @@ def _show(x) -> str:
     return s if len(s) <= 80 else s[:77] + "..."
 
 
+def _has_non_number(x, depth: int = 0) -> bool:
+    """A bool, complex or text somewhere in nested lists/tuples (NumPy would turn
+    ``[1, True]`` into ``[1, 1]`` silently)."""
+    if isinstance(x, (bool, np.bool_, complex, str, bytes)):
+        return True
+    if isinstance(x, (list, tuple)) and depth < 8:
+        return any(_has_non_number(v, depth + 1) for v in x)
+    return False
+
+
 def finite_array(func: str, param: str, x, *, ndim: int | None = None,
                  nonneg: bool = False, dtype=np.float64) -> np.ndarray:
     """Return ``x`` as a finite float array, checking rank and sign."""
     try:
-        raw = np.asarray(x)
-        if raw.dtype.kind in "cSUOVMm" and raw.dtype.kind != "O" or (
-                raw.dtype.kind == "O" and any(isinstance(v, (complex, str, bytes)) for v in raw.flat)):
-            raise TypeError("not real numbers")  # complex would be truncated, text parsed
+        raw = np.asarray(x) if not isinstance(x, (list, tuple)) or not _has_non_number(x) else None
+        if raw is None or raw.dtype.kind in "bcSUVMm" or (raw.dtype.kind == "O" and any(
+                isinstance(v, (bool, np.bool_, complex, str, bytes)) for v in raw.flat)):
+            # complex would be truncated, text parsed, true/false read as 1/0
+            raise TypeError("not real numbers")
         a = np.asarray(x, dtype=dtype)
     except (TypeError, ValueError):
-        raise bad(func, param, x, "a numeric array (real numbers)") from None
+        raise bad(func, param, x, "a numeric array (real numbers, not complex, text or "
+                                  "true/false)") from None
     if ndim is not None and a.ndim != ndim:
         raise bad(func, param, a, f"an array of rank {ndim}")
     if a.size == 0:

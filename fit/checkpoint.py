@@ -73,10 +73,12 @@ def load_checkpoint(path) -> tuple[dict, dict]:
         meta = json.loads(str(arrays.pop("meta")))
     except (ValueError, RecursionError) as e:
         raise bad("load_checkpoint", "path", str(path),
-                  f"a fit checkpoint whose 'meta' entry is JSON (it is not: {e})") from None
+                  f"a fit checkpoint whose 'meta' entry is JSON ({p.name}'s is not: {e}; run "
+                  "with --overwrite to start again)") from None
     if not isinstance(meta, dict):
-        raise bad("load_checkpoint", "path", str(path), "a fit checkpoint whose 'meta' entry is "
-                                                        f"a JSON object (it is a {type(meta).__name__})")
+        raise bad("load_checkpoint", "path", str(path),
+                  f"a fit checkpoint whose 'meta' entry is a JSON object ({p.name}'s is a "
+                  f"{type(meta).__name__}; run with --overwrite to start again)")
     return meta, arrays
 
 
@@ -119,8 +121,9 @@ def check_checkpoint(path, meta: dict, arrays: dict, n_free: int, z_shape: tuple
     ``n_free`` finite values, ``z_fixed`` of shape ``z_shape`` and ``state_000 …`` up to
     ``n_state``. Else ``ValueError`` naming ``--resume``, the file and what is wrong."""
     def no(why):
-        return bad("fit", "resume", str(path), f"a checkpoint a fit can continue from ({why}; "
-                                               "run with --overwrite to start again)")
+        return bad("fit", "resume", str(path), f"a checkpoint a fit can continue from "
+                                               f"({Path(path).name}: {why}; run with "
+                                               "--overwrite to start again)")
 
     for key, (what, ok) in _META.items():
         if key not in meta:

@@ -61,9 +61,16 @@ def target_files(directory, n_views: int) -> list[Path]:
     return [d / w for w in want]
 
 
+#: the largest |RGB| of a target: beyond it the float32 loss's sum of squares overflows
+MAX_TARGET = 1e15
+#: the alpha a target may have: coverage in [0, 1], with room for added noise
+ALPHA_RANGE = (-0.5, 1.5)
+
+
 def check_images(func: str, param: str, images, n_views: int, height: int, width: int,
                   names=None) -> np.ndarray:
-    """Validate a stack of RGBA targets: count, size, channels, finite values."""
+    """Validate a stack of RGBA targets: count, size, channels, finite values, RGB within
+    ±:data:`MAX_TARGET` and alpha within :data:`ALPHA_RANGE`."""
     imgs = list(images)
     if len(imgs) != n_views:
         raise bad(func, param, f"{len(imgs)} images", f"{n_views} images, one per camera in camera order")
@@ -86,6 +93,14 @@ def check_images(func: str, param: str, images, n_views: int, height: int, width
             r, c = np.argwhere(bad_px.any(axis=2))[0]
             raise bad(func, where, a, f"finite pixel values (found {n} pixels with NaN/inf, "
                                       f"first at row {r}, column {c})")
+        for lo, hi, ch, what in ((-MAX_TARGET, MAX_TARGET, slice(0, 3), "radiance (RGB) within "
+                                  f"±{MAX_TARGET:g}, whose squares the loss can sum"),
+                                 (ALPHA_RANGE[0], ALPHA_RANGE[1], slice(3, 4), "alpha (coverage, "
+                                  f"0 to 1, noise aside) within [{ALPHA_RANGE[0]:g}, {ALPHA_RANGE[1]:g}]")):
+            out_px = (a[..., ch] < lo) | (a[..., ch] > hi)
+            if out_px.any():
+                r, c = np.argwhere(out_px.any(axis=2))[0]
+                raise bad(func, where, a, f"{what} (found {a[r, c, ch].tolist()} at row {r}, column {c})")
         out[i] = a
     return out
 

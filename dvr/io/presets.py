@@ -231,7 +231,12 @@ def eval_opacity(points, x) -> np.ndarray:
 # ParaView presets
 # ---------------------------------------------------------------------------------------
 def _rows(func, name, flat, width):
-    a = np.asarray(flat, dtype=np.float64).ravel()
+    try:
+        if isinstance(flat, (str, bytes, dict)) or any(isinstance(v, (bool, str)) for v in flat):
+            raise TypeError
+        a = np.asarray(flat, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise bad(func, name, flat, f"a flat list of numbers, at least 2 {width}-tuples") from None
     if a.size < 2 * width or a.size % width or not np.all(np.isfinite(a)):
         raise bad(func, name, flat, f"a flat list of at least 2 finite {width}-tuples")
     r = a.reshape(-1, width)
@@ -303,9 +308,17 @@ def from_paraview(preset, *, name: str | None = None, knots: int = 256, value_ra
         raise bad(f, "RGBPoints", doc["RGBPoints"], "points spanning a range of x (x_last > x_0)")
     s = np.linspace(0.0, 1.0, knots)
     x = lo + s * (hi - lo)
+    if np.any(rgb[:, 1:] < 0) or (str(space).lower() == "rgb" and np.any(rgb[:, 1:] > 1)):
+        raise bad(f, "RGBPoints", doc["RGBPoints"], "colours (r, g, b after each x) within [0, 1]")
     color = eval_color(rgb, x, space)
     if "Points" in doc and doc["Points"] is not None:
-        alpha = eval_opacity(_rows(f, "Points", doc["Points"], 4), x)
+        pts = _rows(f, "Points", doc["Points"], 4)
+        for col, what in ((2, "midpoint"), (3, "sharpness")):
+            if np.any((pts[:, col] < 0) | (pts[:, col] > 1)):
+                raise bad(f, "Points", doc["Points"], f"(x, opacity, midpoint, sharpness) points "
+                                                      f"with {what} within [0, 1] (found "
+                                                      f"{pts[np.argmax((pts[:, col] < 0) | (pts[:, col] > 1)), col]:g})")
+        alpha = eval_opacity(pts, x)
     else:
         alpha = s.copy()  # ParaView's default opacity ramp
     if np.any(alpha < 0) or np.any(alpha > 1):
@@ -399,6 +412,10 @@ def read_csv(path, *, knots: int = 64, value_range=None, unit_distance: float = 
         raise bad(f, "path", str(path), "numbers in every row below the header") from None
     if a.ndim != 2 or a.shape[1] != 5 or not np.all(np.isfinite(a)):
         raise bad(f, "path", str(path), "5 finite numbers per row")
+    for col in range(1, 5):  # colours, emission, κ and opacity are never negative
+        if np.any(a[:, col] < 0):
+            raise bad(f, head[col], a[:, col], f"values >= 0 in column {head[col]!r} of "
+                                               f"{str(path)!r} (row {int(np.argmin(a[:, col])) + 2})")
     s = a[:, 0]
     if head[0] == "value":
         if value_range is None:

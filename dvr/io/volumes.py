@@ -105,6 +105,36 @@ def _nrrd_axes(f: str, path, dirs, spacings) -> tuple:
     return perm, sign, sp, angle
 
 
+def _check_nrrd_tail(f, p, header, nbytes: int) -> None:
+    """Refuse bytes after the data of a ``.nrrd`` file with attached raw or gzip data
+    (pynrrd reads the data it needs and ignores what follows: a truncated copy, two files
+    concatenated). Detached data and byte or line skips are not checked."""
+    enc = str(header.get("encoding", "raw")).lower()
+    if header.get("data file") or header.get("datafile") or "byte skip" in header \
+            or "line skip" in header or enc not in ("raw", "gzip", "gz"):
+        return
+    with open(p, "rb") as fh:
+        head = fh.read(1 << 20)
+    end = head.find(b"\n\n")
+    if end < 0:
+        return
+    if enc == "raw":
+        extra = p.stat().st_size - (end + 2) - nbytes
+    else:
+        body = p.read_bytes()[end + 2:]
+        import zlib
+
+        d = zlib.decompressobj(zlib.MAX_WBITS | 32)
+        try:
+            d.decompress(body)
+        except zlib.error:
+            return  # pynrrd has read it; nothing more to say
+        extra = len(d.unused_data)
+    if extra > 0:
+        raise bad(f, "path", str(p), f"a NRRD file that ends with its data (this one has {extra:,} "
+                                     "bytes after it: a damaged or concatenated file)")
+
+
 def read_nrrd(path) -> tuple:
     """Read a NRRD (``.nrrd``, or ``.nhdr`` with its detached data) volume.
 
@@ -138,6 +168,7 @@ def read_nrrd(path) -> tuple:
     except _READ_ERRORS + (nrrd.NRRDError,) as e:
         raise bad(f, "path", str(path), f"a readable NRRD file (pynrrd said: {e})") from e
     data = np.asarray(data)
+    _check_nrrd_tail(f, p, header, data.nbytes)
     nd = data.ndim
     dirs = spacings = None
     try:  # per-axis rows in the header's (Fortran, fastest-first) order

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import tomli_w
 
@@ -148,3 +149,86 @@ def test_overwrite_keeps_the_old_run_until_the_new_one_has_its_result(tmp_path, 
     from fit.checkpoint import load_checkpoint
 
     assert load_checkpoint(run / "checkpoint.npz")[0]["iteration"] == 3  # the new checkpoint
+
+
+# -- silently wrong ----------------------------------------------------------------------------
+def _targets(tmp_path, scene):
+    tg = tmp_path / "targets"
+    assert main(["render", str(scene), "--out", str(tg)]) == 0
+    return tg
+
+
+@pytest.mark.parametrize("value,channel,words", [
+    (1e30, 0, "radiance (RGB) within ±1e+15"), (7.0, 3, "alpha (coverage, 0 to 1, noise aside)"),
+])
+def test_targets_out_of_range_are_refused_naming_the_file(tmp_path, capsys, value, channel, words):
+    from dvr.io import read_exr, write_exr
+
+    sc = _scene(tmp_path)
+    tg = _targets(tmp_path, sc)
+    img = read_exr(tg / "view_001.exr")
+    img[2, 3, channel] = value
+    write_exr(tg / "view_001.exr", img)
+    capsys.readouterr()
+    assert _fit(sc, tmp_path / "run", "--targets", tg, "--max-steps", 1) == 2
+    _one_line(capsys, "fit", "view_001.exr", words, "row 2, column 3")
+    assert not (tmp_path / "run").exists()
+
+
+def test_resume_refuses_changed_heldout_targets(tmp_path, capsys):
+    from dvr.io import read_exr, write_exr
+
+    sc = _scene(tmp_path)
+    tg = _targets(tmp_path, sc)
+    run = tmp_path / "run"
+    assert _fit(sc, run, "--targets", tg, "--heldout", 1, "--max-steps", 1) == 0
+    before = _snapshot(run)
+    img = read_exr(tg / "view_003.exr")  # the held-out view
+    write_exr(tg / "view_003.exr", img * 1.5)
+    capsys.readouterr()
+    assert _fit(sc, run, "--targets", tg, "--heldout", 1, "--max-steps", 2, "--resume") == 2
+    _one_line(capsys, "fit", "'resume'", "held-out targets")
+    assert _snapshot(run) == before
+    write_exr(tg / "view_003.exr", img)  # the same targets again: it resumes
+    assert _fit(sc, run, "--targets", tg, "--heldout", 1, "--max-steps", 2, "--resume") == 0
+
+
+# -- tracebacks: checkpoints that load but hold the wrong contents -----------------------------
+def _rewrite_checkpoint(path, change):
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["meta"]))
+    change(meta, arrays)
+    if "meta" in arrays and not isinstance(arrays["meta"], np.ndarray):
+        arrays["meta"] = np.array(arrays["meta"])
+    elif "meta_obj" in arrays:
+        arrays["meta"] = np.array(json.dumps(arrays.pop("meta_obj")))
+    else:
+        arrays["meta"] = np.array(json.dumps(meta))
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+CHECKPOINT_CASES = {
+    "meta a list": (lambda m, a: a.update(meta_obj=[1, 2]), "'meta' entry is a JSON object"),
+    "meta not JSON": (lambda m, a: a.update(meta="{not json"), "'meta' entry is JSON"),
+    "lam missing": (lambda m, a: m.pop("lam"), "its meta has no 'lam'"),
+    "best_loss null": (lambda m, a: m.update(best_loss=None), "its meta 'best_loss' is None"),
+    "history text": (lambda m, a: m.update(history="x"), "its meta 'history'"),
+    "z_fixed missing": (lambda m, a: a.pop("z_fixed"), "no array 'z_fixed'"),
+    "state missing": (lambda m, a: a.pop("state_000"), "no array 'state_000'"),
+    "y too short": (lambda m, a: a.update(y=a["y"][:3]), "its 'y' is an array of shape (3,)"),
+    "y NaN": (lambda m, a: a.update(y=a["y"] * np.nan), "its 'y' holds NaN"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CHECKPOINT_CASES))
+def test_a_checkpoint_with_wrong_contents_is_one_line(tmp_path, capsys, case):
+    sc = _scene(tmp_path)
+    run = tmp_path / "run"
+    assert _fit(sc, run, "--heldout", 0, "--max-steps", 1, "--no-images", "--solver", "bfgs") == 0
+    change, words = CHECKPOINT_CASES[case]
+    _rewrite_checkpoint(run / "checkpoint.npz", change)
+    capsys.readouterr()
+    assert _fit(sc, run, "--heldout", 0, "--max-steps", 2, "--no-images", "--solver", "bfgs", "--resume") == 2
+    _one_line(capsys, "fit", "checkpoint.npz", words)
