@@ -28,7 +28,14 @@ one after another in this process (Ray is not needed).
 
 **Nothing is redone or overwritten.** Running the same sweep into the same ``DIR`` again
 keeps every finished run (its ``metrics.json``), resumes the interrupted ones from their
-checkpoint and runs the missing ones; a ``DIR`` that holds a different sweep is refused.
+checkpoint and runs the missing ones; a ``DIR`` that holds a different sweep is refused,
+and so is the same sweep after its scene file or volumes changed (``sweep.json`` records
+their hash, :func:`scene_fingerprint`), so that ``summary.csv`` never mixes two problems.
+
+**Ctrl-C** (or SIGTERM/SIGHUP) during a sequential sweep stops the current fit as
+``dvr fit`` does (its best result written) and then the sweep: the summary is written with
+the fits not run marked so, and the exit status is the fit's (130, 143 or 129). A fit
+that crashes (a bug, not bad input) is an error row; the others still run.
 """
 
 from __future__ import annotations
@@ -45,11 +52,13 @@ from pathlib import Path
 from dvr.errors import bad
 
 __all__ = ["parse_grid", "combinations", "run_name", "grid_keys", "plan", "run_sweep",
-           "run_fit", "SUMMARY_COLUMNS", "SweepPlan"]
+           "run_fit", "scene_fingerprint", "SUMMARY_COLUMNS", "SweepPlan", "INTERRUPTED"]
 
 _F = "dvr sweep"
 #: options of dvr fit that a sweep sets itself or that make no sense per fit
 _NOT_GRID = ("--out", "--workers", "--ray-address", "--resume", "--overwrite")
+#: the exit statuses of an interrupted fit (Ctrl-C, SIGTERM, SIGHUP: ``dvr.interrupts``)
+INTERRUPTED = (130, 143, 129)
 #: the summary's columns after the grid's own
 SUMMARY_COLUMNS = ("run", "status", "iterations", "final_loss", "train_psnr", "heldout_psnr",
                    "tf_error_kappa", "tf_error_q", "solve_seconds", "error")
@@ -65,7 +74,8 @@ class _Strict(argparse.ArgumentParser):
 def _fit_parser() -> argparse.ArgumentParser:
     from .cli import add_arguments
 
-    return add_arguments(_Strict(prog="dvr fit", add_help=False))
+    # no abbreviations: "--ou" must not slip past the ban on --out
+    return add_arguments(_Strict(prog="dvr fit", add_help=False, allow_abbrev=False))
 
 
 def grid_keys() -> dict:
@@ -124,9 +134,33 @@ class SweepPlan:
 
     def __init__(self, scene, grid, fit_args, out, runs):
         self.scene, self.grid, self.fit_args, self.out, self.runs = scene, grid, fit_args, out, runs
+        self.interrupted = False  # set by run_sweep when Ctrl-C (or SIGTERM) stopped it
+
+    scene_sha1: str | None = None
 
     def doc(self) -> dict:
-        return {"scene": self.scene, "grid": self.grid, "fit_args": self.fit_args}
+        d = {"scene": self.scene, "grid": self.grid, "fit_args": self.fit_args}
+        if self.scene_sha1 is not None:
+            d["scene_sha1"] = self.scene_sha1
+        return d
+
+
+def scene_fingerprint(scene_path) -> str:
+    """A hash of what a sweep's fits see of the scene: the scene file's bytes and the
+    volumes it loads (their values, shape, spacing, origin), so that a sweep rerun after
+    the scene or its data changed is told apart from the same sweep."""
+    import hashlib
+
+    import numpy as np
+
+    from dvr.io import load_scene
+
+    h = hashlib.sha1(Path(scene_path).read_bytes())
+    sc = load_scene(scene_path)
+    for v in list(getattr(sc, "volumes", None) or [sc.volume]):
+        h.update(np.ascontiguousarray(v.data).tobytes())
+        h.update(repr((v.data.shape, v.spacing, v.origin, v.value_range)).encode())
+    return h.hexdigest()
 
 
 def plan(scene, grid_items, out, fit_args=()) -> SweepPlan:
@@ -142,7 +176,11 @@ def plan(scene, grid_items, out, fit_args=()) -> SweepPlan:
     if fit_args[:1] == ["--"]:
         fit_args = fit_args[1:]
     opts = {a.split("=", 1)[0] for a in fit_args if a.startswith("--")}
-    for o in opts:
+    for o in sorted(opts):
+        short = [n for n in _NOT_GRID if n.startswith(o) and n != o and len(o) > 2]
+        if short:
+            raise bad(_F, "fit options", o, f"dvr fit options written in full ({o} abbreviates "
+                                            f"{short[0]}, which the sweep sets itself)")
         if o in _NOT_GRID:
             raise bad(_F, "fit options", o, "dvr fit options other than --out, --resume, "
                                             "--overwrite, --workers, --ray-address (the sweep "
@@ -168,13 +206,23 @@ def plan(scene, grid_items, out, fit_args=()) -> SweepPlan:
             raise bad(_F, "--grid", name, f"settings that dvr fit accepts ({e})") from None
         runs.append((setting, d / name, argv))
     p = SweepPlan(str(sp.resolve()), grid, fit_args, d, runs)
+    p.scene_sha1 = scene_fingerprint(sp)
     doc_path = d / "sweep.json"
     if doc_path.is_file():
         try:
             old = json.loads(doc_path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as e:
             raise bad(_F, "--out", str(out), f"a sweep folder with a readable sweep.json ({e})") from None
-        if old != p.doc():
+        new = p.doc()
+        if isinstance(old, dict) and "scene_sha1" not in old:  # written before scenes were hashed
+            new.pop("scene_sha1")
+        if isinstance(old, dict) and {k: v for k, v in old.items() if k != "scene_sha1"} == \
+                {k: v for k, v in new.items() if k != "scene_sha1"} and old != new:
+            raise bad(_F, "--out", str(out), "a new folder, or the folder of this same sweep of an "
+                                             "unchanged scene (the scene file or its volumes changed "
+                                             "since that sweep ran: its runs would sit beside runs "
+                                             "of another problem in summary.csv)")
+        if old != new:
             raise bad(_F, "--out", str(out), "a new folder, or the folder of this same sweep (it holds "
                                              f"another one: {doc_path})")
     return p
@@ -243,13 +291,13 @@ def run_fit(setting: dict, run_dir, argv: list, threads: int | None = None) -> d
     try:
         args = _fit_parser().parse_args(args_v)
         rc = run(args)
-    except (ValueError, OSError, MemoryError) as e:
-        return dict(_row(setting, d, None, f"{type(e).__name__}: {e}"), reused=False)
+    except (ValueError, OSError, MemoryError, KeyError, TypeError) as e:
+        return dict(_row(setting, d, None, f"{type(e).__name__}: {e}"), reused=False, rc=2)
     finally:
         sys.argv = old_argv
     m = _read_metrics(d)
     return dict(_row(setting, d, m, "" if rc == 0 else f"dvr fit exited with status {rc}"),
-                reused=False)
+                reused=False, rc=rc)
 
 
 def _write_summary(p: SweepPlan, rows: list) -> tuple[Path, Path]:
@@ -318,6 +366,13 @@ def run_sweep(p: SweepPlan, workers: int | None = None, address: str | None = No
     returns the rows. ``workers``/``address``: Ray tasks (at most ``workers`` at once;
     without ``workers`` on a cluster: one per CPU); neither: one after another here.
     ``log(text)`` gets one line per finished fit."""
+    from dvr.io.rundir import locked
+
+    with locked(_F, "--out", p.out):  # one sweep at a time in a folder (each fit locks its own)
+        return _run_sweep(p, workers, address, log)
+
+
+def _run_sweep(p: SweepPlan, workers, address, log) -> list:
     from dvr.io import atomic_write_bytes
 
     log = log or (lambda s: print(s, file=sys.stderr))
@@ -334,7 +389,19 @@ def run_sweep(p: SweepPlan, workers: int | None = None, address: str | None = No
 
     if workers is None and address is None:
         for i, (setting, d, argv) in enumerate(p.runs):
-            done(i, run_fit(setting, d, argv))
+            try:
+                row = run_fit(setting, d, argv)
+            except KeyboardInterrupt:  # Ctrl-C before the fit's first iteration
+                row = dict(_row(setting, d, None, "interrupted"), reused=False, rc=130)
+            except Exception as e:  # noqa: BLE001 - one crashed fit does not stop the others
+                row = dict(_row(setting, d, None, f"{type(e).__name__}: {e}"), reused=False, rc=1)
+            done(i, row)
+            if row.get("rc") in INTERRUPTED:  # Ctrl-C, SIGTERM, SIGHUP: the sweep stops too
+                p.interrupted = True
+                for j in range(i + 1, n):
+                    rows[j] = dict(_row(p.runs[j][0], p.runs[j][1], None, "not run (interrupted)"),
+                                   reused=False)
+                break
     else:
         from .distributed import import_ray, probe_address, ray_session
 

@@ -6,7 +6,9 @@ One ``dvr fit`` per combination of the grid's values, each into its own run fold
 TF error per setting). ``--workers N`` runs them as Ray tasks, N at a time, on a local Ray
 cluster started and stopped here (``--ray-address ADDR``: on that cluster); without it
 they run one after another in this process. Everything after ``--fit`` goes to every fit.
-Prints the summary's paths, the CSV's last; exits 1 when a fit failed (its row says why).
+Prints the summary's paths, the CSV's last; exits 1 when a fit failed (its row says why),
+130 (143, 129) when Ctrl-C (SIGTERM, SIGHUP) stopped it (the summary lists what ran).
+``--grid`` may be given more than once: its items add up.
 """
 
 from __future__ import annotations
@@ -20,10 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the ``dvr sweep`` arguments to ``parser`` and return it."""
     a = parser.add_argument
     a("scene", help="scene file (.toml)")
-    a("--grid", nargs="+", required=True, metavar="KEY=V1,V2",
+    a("--grid", nargs="+", action="extend", required=True, metavar="KEY=V1,V2",
       help="dvr fit options to vary, each KEY=comma-separated values (KEY: knots, smoothness, "
            "solver, noise, loss, views, n-views, heldout, max-steps, init, seed, targets, "
-           "target-noise, ...); every combination is one fit")
+           "target-noise, ...); every combination is one fit (--grid may be repeated: its "
+           "items add up)")
     a("--out", required=True, metavar="DIR", help="sweep folder: one run folder per setting, "
                                                  "summary.csv, summary.png")
     a("--workers", type=int, metavar="N",
@@ -41,7 +44,7 @@ def run(args) -> int:
     """Run ``dvr sweep`` for parsed ``args``; 0 when every fit ran, 1 when one failed."""
     import sys
 
-    from fit.sweep import plan, run_sweep
+    from fit.sweep import INTERRUPTED, plan, run_sweep
 
     from dvr.errors import bad
 
@@ -52,6 +55,12 @@ def run(args) -> int:
              "as Ray tasks on the cluster" if args.ray_address else "one after another in this process")
     print(f"[sweep] {len(p.runs)} fits {where}", file=sys.stderr)
     rows = run_sweep(p, args.workers, args.ray_address)
+    if p.interrupted:
+        print(f"[sweep] interrupted: {sum(r.get('error') != 'not run (interrupted)' for r in rows)} "
+              f"of {len(rows)} fits ran; the summary lists them", file=sys.stderr)
+        print(p.out / "summary.png")
+        print(p.out / "summary.csv")
+        return next((r["rc"] for r in rows if r.get("rc") in INTERRUPTED), 130)
     failed = [r for r in rows if r["status"] == "error"]
     if failed:
         print(f"[sweep] {len(failed)} of {len(rows)} fits failed: "

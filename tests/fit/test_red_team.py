@@ -232,3 +232,80 @@ def test_a_checkpoint_with_wrong_contents_is_one_line(tmp_path, capsys, case):
     capsys.readouterr()
     assert _fit(sc, run, "--heldout", 0, "--max-steps", 2, "--no-images", "--solver", "bfgs", "--resume") == 2
     _one_line(capsys, "fit", "checkpoint.npz", words)
+
+
+# -- dvr sweep ------------------------------------------------------------------------------------
+def _sweep(scene, out, *grid, fit=("--knots", "4", "--max-steps", "1", "--no-images", "--heldout", "0")):
+    return main(["sweep", str(scene), *grid, "--out", str(out), "--fit", *fit])
+
+
+def _summary(d):
+    import csv
+
+    with open(d / "summary.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_a_repeated_grid_adds_up(tmp_path):
+    sc = _scene(tmp_path)
+    d = tmp_path / "sw"
+    assert _sweep(sc, d, "--grid", "seed=0,1", "--grid", "solver=lm") == 0
+    assert [r["run"] for r in _summary(d)] == ["seed=0,solver=lm", "seed=1,solver=lm"]
+
+
+def test_an_abbreviated_out_in_the_fit_options_is_refused(tmp_path, capsys):
+    sc = _scene(tmp_path)
+    capsys.readouterr()
+    assert _sweep(sc, tmp_path / "sw", "--grid", "seed=0,1", fit=("--ou", str(tmp_path / "x"))) == 2
+    _one_line(capsys, "sweep", "'fit options'", "--ou abbreviates --out")
+    assert _sweep(sc, tmp_path / "sw", "--grid", "seed=0,1", fit=("--kno", "4")) == 2
+    _one_line(capsys, "sweep", "'--grid'", "unrecognized arguments: --kno")
+    assert not (tmp_path / "sw").exists() and not (tmp_path / "x").exists()
+
+
+def test_a_sweep_rerun_after_the_scene_changed_is_refused(tmp_path, capsys):
+    sc = _scene(tmp_path)
+    d = tmp_path / "sw"
+    assert _sweep(sc, d, "--grid", "seed=0") == 0
+    assert _sweep(sc, d, "--grid", "seed=0") == 0  # the same sweep again: kept
+    before = _snapshot(d)
+    vol = dict(SCENE["volume"], flip=["z"])
+    _scene(tmp_path, volume=vol)  # the same file name, another volume
+    capsys.readouterr()
+    assert _sweep(sc, d, "--grid", "seed=0") == 2
+    _one_line(capsys, "sweep", "'--out'", "the scene file or its volumes changed")
+    assert _snapshot(d) == before
+
+
+def test_a_cell_with_a_broken_checkpoint_is_a_row_not_the_end(tmp_path, capsys):
+    sc = _scene(tmp_path)
+    d = tmp_path / "sw"
+    (d / "seed=0").mkdir(parents=True)
+    (d / "seed=0" / "checkpoint.npz").write_bytes(b"PK\x03\x04 not a zip")
+    assert _sweep(sc, d, "--grid", "seed=0,1") == 1
+    rows = _summary(d)
+    assert [r["status"] for r in rows] == ["error", "max_steps"]
+    assert "checkpoint" in rows[0]["error"] and "KeyError" not in rows[0]["error"]
+
+
+def test_ctrl_c_stops_a_sequential_sweep(tmp_path, capsys, monkeypatch):
+    import fit.sweep
+
+    sc = _scene(tmp_path)
+    d = tmp_path / "sw"
+    real = fit.sweep.run_fit
+    calls = []
+
+    def pressed_in_the_second(setting, run_dir, argv, threads=None):
+        calls.append(setting["seed"])
+        if setting["seed"] == "1":  # as fit.cli.run returns after Ctrl-C: its result written
+            row = real(setting, run_dir, argv, threads)
+            return dict(row, rc=130)
+        return real(setting, run_dir, argv, threads)
+
+    monkeypatch.setattr(fit.sweep, "run_fit", pressed_in_the_second)
+    assert _sweep(sc, d, "--grid", "seed=0,1,2") == 130
+    assert calls == ["0", "1"]  # the third fit never started
+    rows = _summary(d)
+    assert [r["error"] for r in rows][2] == "not run (interrupted)"
+    assert "interrupted" in capsys.readouterr().err
