@@ -192,6 +192,13 @@ def build_problem(args):
     if args.targets is None and scene.transfer is None:
         raise bad(_F, "--targets", None, "a target folder (the scene has no [transfer] table "
                                          "to render synthetic targets from)")
+    n_cams = len(scene.cameras)
+    if args.targets is not None and args.views == "scene" and not 0 <= (
+            2 if args.heldout is None else args.heldout) < n_cams:
+        raise bad(_F, "--heldout", "the default 2" if args.heldout is None else args.heldout,
+                  f"an integer 0 <= K < {n_cams} (the last K target views are held out of the "
+                  f"fit, and the scene has {n_cams} camera{'s' if n_cams != 1 else ''}; "
+                  "--heldout 0 fits them all)")
     synthetic = None
     if args.targets is None:
         synthetic = SyntheticTargets(args.target_renderer, args.target_step, args.target_noise,

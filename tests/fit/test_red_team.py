@@ -309,3 +309,34 @@ def test_ctrl_c_stops_a_sequential_sweep(tmp_path, capsys, monkeypatch):
     rows = _summary(d)
     assert [r["error"] for r in rows][2] == "not run (interrupted)"
     assert "interrupted" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("key,value", [(("heldout", "psnr"), {}), (("unobserved_knots",), 3),
+                                       (("heldout", "psnr_alpha"), [1, "a"])])
+def test_dvr_report_on_a_metrics_json_of_wrong_types_is_one_line(tmp_path, capsys, key, value):
+    sc = _scene(tmp_path)
+    run = tmp_path / "run"
+    assert _fit(sc, run, "--heldout", 1, "--max-steps", 1, "--no-images") == 0
+    m = json.loads((run / "metrics.json").read_text())
+    v = m
+    for k in key[:-1]:
+        v = v[k]
+    v[key[-1]] = value
+    (run / "metrics.json").write_text(json.dumps(m))
+    page = (run / "report.html").read_bytes()
+    capsys.readouterr()
+    assert main(["report", str(run)]) == 2
+    _one_line(capsys, "report", "'RUN_DIR'", "metrics.json is as dvr fit writes it")
+    assert (run / "report.html").read_bytes() == page  # the old page stays
+
+
+def test_a_one_view_fit_with_the_default_heldout_names_the_flag(tmp_path, capsys):
+    doc = {k: v for k, v in SCENE.items() if k != "views"}
+    doc["camera"] = [{"eye": [55.0, 12.0, 20.0], "target": [12.0, 12.0, 12.0], "up": [0.0, 0.0, 1.0]}]
+    sc = tmp_path / "one.toml"
+    sc.write_bytes(tomli_w.dumps(doc).encode())
+    tg = _targets(tmp_path, sc)
+    capsys.readouterr()
+    assert _fit(sc, tmp_path / "run", "--targets", tg, "--max-steps", 1) == 2
+    _one_line(capsys, "fit", "'--heldout'", "the default 2", "--heldout 0 fits them all")
+    assert _fit(sc, tmp_path / "run", "--targets", tg, "--max-steps", 1, "--heldout", 0) == 0
