@@ -361,15 +361,19 @@ class RayRenderer:
 def probe_address(address, func: str = "fit", param: str = "ray_address", timeout: float = 5.0) -> None:
     """Fail fast on a cluster address where nothing listens (``ray.init`` would retry
     for minutes): a ``HOST:PORT`` must accept a TCP connection within ``timeout`` s
-    (``ConnectionError`` naming ``func``/``param`` otherwise); ``auto`` and ``ray://``
-    addresses are left to Ray."""
+    (``ConnectionError`` naming ``func``/``param`` otherwise), a ``ray://HOST:PORT`` too (Ray
+    Client would wait 30 s); ``auto`` is left to Ray, any other form is a ``ValueError``."""
     import socket
 
+    valid = "a Ray cluster address: 'HOST:PORT' (the head's GCS port), 'ray://HOST:PORT' (Ray Client) or 'auto'"
     if not isinstance(address, str) or not address:
-        raise bad(func, param, address, "a Ray cluster address ('HOST:PORT', 'auto' or 'ray://...')")
-    host, sep, port = address.rpartition(":")
-    if address == "auto" or "://" in address or not sep or not port.isdigit():
-        return  # Ray resolves these itself
+        raise bad(func, param, address, valid)
+    if address == "auto":
+        return  # Ray finds the cluster of this machine itself
+    rest = address[len("ray://"):] if address.startswith("ray://") else address
+    host, sep, port = rest.rpartition(":")
+    if "://" in rest or "/" in rest or not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        raise bad(func, param, address, valid)
     try:
         socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout).close()
     except OSError as e:

@@ -94,6 +94,9 @@ def _why_not_writable(p: Path) -> str | None:
     """Why no folder ``p`` can be written (None: it can): a file in the way, or the
     error of making a probe folder in ``p`` or its nearest existing parent."""
     try:
+        if p.is_symlink() and not p.exists():
+            return (f"{str(p)!r} is a symbolic link to {os.readlink(p)!r}, which does not exist; "
+                    "make that folder or remove the link")
         if p.exists() and not p.is_dir():
             return f"{str(p)!r} is a file"
         anc = p.absolute()

@@ -127,7 +127,7 @@ from ..analytic import ANALYTIC_FIELDS, ANALYTIC_SERIES, analytic_field, analyti
 from ..errors import bad
 from ..model import Camera, RenderSettings, TransferFunction, Volume, fibonacci_sphere, orbit
 from ..model.camera import check_view_count
-from ..model.volume import BOXES
+from ..model.volume import BOXES, WORLD_LIMIT
 from ..render import render
 from .transfers import read_toml
 from .volumes import load_volume
@@ -554,11 +554,12 @@ def _views(t: dict, volume: Volume, W: int, H: int) -> list:
         raise bad(_F, f"{w}.distance_world", t["distance_world"],
                   "only one of 'distance' (box diagonals) and 'distance_world' (world units)")
     if "distance_world" in t:
-        d = _number(f"{w}.distance_world", t["distance_world"], lo=0, lo_open=True,
-                    what="a distance > 0 in world units")
+        d = _number(f"{w}.distance_world", t["distance_world"], lo=0, lo_open=True, hi=WORLD_LIMIT,
+                    what=f"a distance > 0 in world units, at most {WORLD_LIMIT:g}")
     else:
         d = _number(f"{w}.distance", t.get("distance", 2.0), lo=0, lo_open=True,
-                    what="a distance > 0 in box diagonals") * volume.diagonal
+                    hi=WORLD_LIMIT / volume.diagonal,
+                    what=f"a distance > 0 in box diagonals, at most {WORLD_LIMIT:g} world units") * volume.diagonal
     tgt = _vec(f"{w}.target", t["target"]) if "target" in t else tuple(volume.center)
     check_view_count(_F, f"{w}.count", n, W, H)  # before a million cameras are made
     kw = dict(width=W, height_px=H, **_projection(t, w, volume))

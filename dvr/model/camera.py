@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import bad, finite_array
+from .volume import WORLD_LIMIT
 
 
 def _vec3(func, name, v):
@@ -39,6 +40,9 @@ class Camera:
     def __post_init__(self):
         f = "Camera"
         eye, tgt, up = _vec3(f, "eye", self.eye), _vec3(f, "target", self.target), _vec3(f, "up", self.up)
+        for name, v in (("eye", eye), ("target", tgt)):
+            if np.any(np.abs(v) > WORLD_LIMIT):
+                raise bad(f, name, getattr(self, name), f"coordinates within ±{WORLD_LIMIT:g} world units")
         if np.linalg.norm(tgt - eye) == 0:
             raise bad(f, "target", self.target, "a point different from eye")
         fwd = (tgt - eye) / np.linalg.norm(tgt - eye)
@@ -123,10 +127,16 @@ def check_view_count(func: str, param: str, n, width: int = 256, height_px: int 
     return n
 
 
+def _check_distance(func: str, distance) -> None:
+    if not (isinstance(distance, (int, float, np.integer, np.floating)) and 0 < distance <= WORLD_LIMIT):
+        raise bad(func, "distance", distance, f"a distance > 0 and <= {WORLD_LIMIT:g} world units")
+
+
 def orbit(n: int, target, distance: float, *, elevation: float = 20.0, azimuth: float = 0.0,
           **camera_kw) -> list[Camera]:
     """``n`` views on a circle at ``elevation`` degrees, azimuths ``azimuth + 360°·i/n``."""
     n = check_view_count("orbit", "n", n, camera_kw.get("width", 256), camera_kw.get("height_px", 256))
+    _check_distance("orbit", distance)
     if not distance > 0:
         raise bad("orbit", "distance", distance, "a distance > 0")
     t = np.asarray(target, dtype=np.float64)
@@ -143,6 +153,7 @@ def fibonacci_sphere(n: int, target, distance: float, **camera_kw) -> list[Camer
     """``n`` views on a Fibonacci sphere: ``z_i = 1 − (2i+1)/n``, ``φ_i = i·π(3 − √5)``."""
     n = check_view_count("fibonacci_sphere", "n", n, camera_kw.get("width", 256),
                          camera_kw.get("height_px", 256))
+    _check_distance("fibonacci_sphere", distance)
     if not distance > 0:
         raise bad("fibonacci_sphere", "distance", distance, "a distance > 0")
     t = np.asarray(target, dtype=np.float64)

@@ -27,6 +27,9 @@ from ..errors import bad, finite_array, positive_vec3
 
 #: the box conventions (module docstring)
 BOXES = ("cells", "points")
+#: the largest world coordinate a box or camera may have (beyond it the ray geometry's
+#: float64 products overflow; 1e15 also keeps float32 steps along a ray meaningful)
+WORLD_LIMIT = 1e15
 
 
 @dataclass(frozen=True)
@@ -63,6 +66,12 @@ class Volume:
         org = finite_array(f, "origin", self.origin, ndim=1)
         if org.shape != (3,):
             raise bad(f, "origin", self.origin, "three numbers (x, y, z)")
+        if np.any(np.abs(org) > WORLD_LIMIT):
+            raise bad(f, "origin", self.origin, f"coordinates within ±{WORLD_LIMIT:g} world units "
+                                                "(the geometry's float64 arithmetic overflows beyond)")
+        if np.any(np.abs(org + sp * np.asarray(d.shape[::-1])) > WORLD_LIMIT):
+            raise bad(f, "spacing", self.spacing, f"a voxel size whose box (origin + (nx, ny, nz)·"
+                                                  f"spacing) stays within ±{WORLD_LIMIT:g} world units")
         if self.value_range is None:
             lo, hi = float(d.min()), float(d.max())
             if hi <= lo:

@@ -84,3 +84,52 @@ def test_huge_problems_are_refused_at_once_naming_the_knob(tmp_path, capsys, cas
     msg = _one_line_error(capsys, rc, argv[0], *words)
     assert case.startswith("knots") or "views" in case or "fewer or smaller views" not in msg
     assert not (tmp_path / "o").exists()
+
+
+# -- the wrong name in the message ---------------------------------------------------------------
+@pytest.mark.parametrize("over,words", [
+    ({"volume": {"analytic": "gaussian_blobs", "shape": [10, 8, 6], "origin": [1e308, 0, 0]}},
+     ("parameter 'origin'", "within ±1e+15")),
+    ({"volume": {"analytic": "gaussian_blobs", "shape": [10, 8, 6], "spacing": [1e307, 1, 1]}},
+     ("parameter 'spacing'", "within ±1e+15")),
+    ({"views": {"kind": "orbit", "count": 3, "distance_world": 1e308}},
+     ("'[views].distance_world'", "at most 1e+15")),
+    ({"views": {"kind": "orbit", "count": 3, "distance": 1e300}}, ("'[views].distance'",)),
+    ({"views": None, "camera": [{"eye": [1e300, 0, 0], "target": [0, 0, 0]}]}, ("parameter 'eye'",)),
+])
+def test_huge_geometry_names_the_key_not_up_or_eye(tmp_path, capsys, over, words):
+    rc = main(["render", str(_scene(tmp_path, **over)), "--out", str(tmp_path / "o")])
+    msg = _one_line_error(capsys, rc, "render", *words)
+    assert "'up'" not in msg and "warning" not in msg
+
+
+def test_a_dangling_out_symlink_is_named(tmp_path, capsys):
+    link = tmp_path / "out"
+    link.symlink_to(tmp_path / "gone")
+    rc = main(["render", str(_scene(tmp_path)), "--out", str(link)])
+    _one_line_error(capsys, rc, "render", "'--out'", "symbolic link", "does not exist")
+    assert link.is_symlink() and not (tmp_path / "gone").exists()
+
+
+@pytest.mark.parametrize("address", ["nonsense", "ray://", "http://host:1", "host:99999"])
+def test_a_malformed_ray_address_is_named_at_once(tmp_path, capsys, address):
+    pytest.importorskip("ray")
+    t0 = time.monotonic()
+    rc = main(["fit", str(_scene(tmp_path)), "--out", str(tmp_path / "o"), "--knots", "4",
+               "--ray-address", address])
+    assert time.monotonic() - t0 < 10
+    _one_line_error(capsys, rc, "fit", "'--ray-address'", "'HOST:PORT'", "'ray://HOST:PORT'")
+
+
+def test_a_ray_client_address_where_nothing_listens_fails_fast(tmp_path, capsys):
+    pytest.importorskip("ray")
+    import socket
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.monotonic()
+    rc = main(["fit", str(_scene(tmp_path)), "--out", str(tmp_path / "o"), "--knots", "4",
+               "--ray-address", f"ray://127.0.0.1:{port}"])
+    assert time.monotonic() - t0 < 10
+    _one_line_error(capsys, rc, "fit", "'--ray-address'", "nothing answers")
