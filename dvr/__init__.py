@@ -20,6 +20,7 @@ The names below are the public API; those that need JAX or Mitsuba are imported 
 first use.
 """
 
+import sys
 from importlib import import_module
 
 from . import _llvm  # noqa: F401  (must run before drjit is imported)
@@ -41,9 +42,53 @@ _LAZY = {
 }
 
 
+#: public names removed in a round, and what replaces them; each raises an error naming its
+#: replacement for one round after (``CHANGELOG.md``)
+RENAMED = {
+    "make_settings": "dvr.RenderSettings (settings=RenderSettings(step=..., background=..., "
+                     "early_termination=..., double=...) for render and render_rays; round 2)",
+    "reference": "the module dvr.verify.reference (round 2)",
+}
+
+#: modules moved in a round: ``import OLD`` raises ``ModuleNotFoundError`` naming the new one
+MOVED_MODULES = {
+    "dvr.bridge": "dvr.jax", "dvr.camera": "dvr.model.camera", "dvr.composite": "dvr.model.composite",
+    "dvr.crosscheck": "dvr.verify.crosscheck", "dvr.gradcheck": "dvr.verify.gradcheck",
+    "dvr.mitsuba": "dvr.verify.mitsuba", "dvr.preintegration": "dvr.modes.preintegration",
+    "dvr.presets": "dvr.io.presets", "dvr.reference": "dvr.verify.reference",
+    "dvr.scene": "dvr.io.scene", "dvr.shading": "dvr.modes.shading", "dvr.slicing": "dvr.modes.slicing",
+    "dvr.splatting": "dvr.modes.splatting", "dvr.transfer": "dvr.model.transfer",
+    "dvr.volume": "dvr.model.volume", "dvr.cmd_render": "dvr.cli.render",
+    "dvr.cli.report": "fit.report_cli", "dvr.cli.sweep": "fit.sweep_cli",
+    "fit.solve": "fit.driver (fit, FitResult) and fit.runners (SOLVERS)",
+    "fit.rundir": "dvr.io.rundir", "fit.interrupts": "dvr.interrupts",
+}
+
+
+class _MovedFinder:
+    """A ``sys.meta_path`` entry that answers an import of a moved module
+    (:data:`MOVED_MODULES`) with an error naming where it went, and nothing else."""
+
+    @staticmethod
+    def find_spec(fullname, path=None, target=None):
+        if fullname in MOVED_MODULES:
+            raise ModuleNotFoundError(f"{fullname} was moved: use {MOVED_MODULES[fullname]} "
+                                      "(see CHANGELOG.md)", name=fullname)
+        return None
+
+
+if not any(isinstance(f, _MovedFinder) for f in sys.meta_path):
+    sys.meta_path.insert(0, _MovedFinder())
+
+
 def __getattr__(name):
     if name in _LAZY:
         return getattr(import_module(_LAZY[name]), name)
+    if name in RENAMED:
+        raise AttributeError(f"dvr.{name} was removed: use {RENAMED[name]} (see CHANGELOG.md)")
+    if f"dvr.{name}" in MOVED_MODULES:
+        raise AttributeError(f"dvr.{name} was moved: use {MOVED_MODULES['dvr.' + name]} "
+                             "(see CHANGELOG.md)")
     raise AttributeError(f"module 'dvr' has no attribute {name!r}")
 
 

@@ -64,7 +64,7 @@ def _coords(shape_xyz, where: str = "analytic_field", steps: int = 1):
     """Coordinates in [-1, 1] of the voxel centres, float64 ``(nz, ny, nx)`` each; the
     shape (and the ``steps`` float32 fields a series adds) checked against the memory
     available before anything is allocated."""
-    from .model.rays import check_memory
+    from .model.memory import check_memory
 
     nx, ny, nz = (int(n) for n in shape_xyz)
     nvox = nx * ny * nz

@@ -83,7 +83,7 @@ def check_knots_memory(func: str, param: str, knots: int) -> None:
     """Refuse, before anything is allocated, a knot count R whose 4R × 4R float64 matrices
     (:data:`KNOT_MATRICES` of them) do not fit in the memory available now; the message
     says to use fewer knots."""
-    from dvr.model.rays import check_memory
+    from dvr.model.memory import check_memory
 
     n = 4 * int(knots)
     check_memory(KNOT_MATRICES * 8 * n * n, func, param, f"{int(knots):,} knots",

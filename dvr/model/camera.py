@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import bad, finite_array
+from .memory import BYTES_PER_RAY, check_memory
 from .volume import WORLD_LIMIT
 
 
@@ -111,8 +112,6 @@ def check_view_count(func: str, param: str, n, width: int = 256, height_px: int 
     the memory available now (``dvr.model.rays.check_memory``), checked before any view is
     made; the message says to use fewer views. (Where one view alone does not fit, the
     image size is at fault: that is left to the renderer's check, which names it.)"""
-    from .rays import BYTES_PER_RAY, check_memory
-
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise bad(func, param, n, "an integer number of views >= 1")
     n = int(n)
