@@ -1,7 +1,8 @@
 """The red-team list: what every bad input of the test suite makes ``dvr`` print.
 
 Runs the command-line tests (``tests/cli``, ``tests/fit/test_reliability.py``,
-``tests/fit/test_fit_cli.py``) with ``DVR_RED_TEAM_LOG`` set (``tests/conftest.py`` logs
+``tests/fit/test_fit_cli.py``, ``tests/fit/test_red_team.py``: the red team's cases of
+round 3) with ``DVR_RED_TEAM_LOG`` set (``tests/conftest.py`` logs
 every in-process ``dvr`` call), then writes a Markdown table of the calls that failed —
 command line, exit status, the one line printed — to ``--out`` (default stdout), and a
 summary (how many, how many exit 2 with one line starting ``dvr CMD: error:``) on the
@@ -21,7 +22,8 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-TESTS = ["tests/cli", "tests/fit/test_reliability.py", "tests/fit/test_fit_cli.py"]
+TESTS = ["tests/cli", "tests/fit/test_reliability.py", "tests/fit/test_fit_cli.py",
+         "tests/fit/test_red_team.py"]
 
 
 def main(argv=None) -> int:
@@ -52,7 +54,8 @@ def main(argv=None) -> int:
     one_line = sum(1 for c in bad if c["rc"] == 2 and c["stderr_last"].startswith(f"dvr {c['argv'][0]}: error:"))
     print(json.dumps({"tests_rc": r.returncode, "calls": len(calls), "failing_calls": len(bad),
                       "distinct_failing_calls": len(rows), "exit_2_with_one_error_line": one_line,
-                      "other_exit_codes": sorted({str(c["rc"]) for c in bad} - {"2"})}))
+                      "other_exit_codes": sorted({str(c["rc"]) for c in bad} - {"2"}),
+                      "tracebacks": sum(1 for c in calls if c["rc"] == "exception")}))
     return r.returncode
 
 

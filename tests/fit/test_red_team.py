@@ -340,3 +340,30 @@ def test_a_one_view_fit_with_the_default_heldout_names_the_flag(tmp_path, capsys
     assert _fit(sc, tmp_path / "run", "--targets", tg, "--max-steps", 1) == 2
     _one_line(capsys, "fit", "'--heldout'", "the default 2", "--heldout 0 fits them all")
     assert _fit(sc, tmp_path / "run", "--targets", tg, "--max-steps", 1, "--heldout", 0) == 0
+
+
+# -- the Python API ------------------------------------------------------------------------------
+@pytest.mark.parametrize("kw,param", [({"time_budget": "10"}, "time_budget"), ({"seed": -1}, "seed"),
+                                      ({"adam_lr": -1.0}, "adam_lr"), ({"adam_lr": float("nan")}, "adam_lr")])
+def test_fit_refuses_bad_options_by_name(problem, kw, param):
+    from fit import fit
+
+    with pytest.raises(ValueError, match=rf"^fit\(\): parameter '{param}'"):
+        fit(problem, "adam", max_steps=1, progress=False, **kw)
+
+
+@pytest.mark.parametrize("noise", [1e-300, 1e200, float("nan"), "0.1", True])
+def test_a_noise_that_would_under_or_overflow_is_refused_up_front(scene, noise):
+    from fit.problem import FitProblem
+
+    with pytest.raises(ValueError, match=r"parameter 'noise'.*from 1e-10 to 1e\+10"):
+        FitProblem.from_scene(scene, knots=R, heldout=0, noise=noise)
+
+
+def test_the_evidence_refuses_a_sigma_whose_square_is_not_finite():
+    from fit.evidence import _beta
+
+    assert _beta(0.5) == 4.0
+    for s in (1e-300, 1e200, 0.0):
+        with pytest.raises(ValueError, match=r"evidence\(\): parameter 'sigma'"):
+            _beta(s)
