@@ -35,7 +35,12 @@ is then rebuilt from the files in place (it names the run folder).
 Ctrl-C (``dvr.interrupts``): before the first iteration it stops at once (nothing was
 computed, nothing is written); during the fit the first stops after the current
 iteration and a second one at once; either way the best result is written and the exit
-status is 130. Ctrl-C while the result is written only makes the exit status 130. Prints
+status is 130. Ctrl-C while the result is written only makes the exit status 130. SIGTERM
+and SIGHUP stop at once as a second Ctrl-C does, write the best result the same way and
+exit with 143 and 129. ``--overwrite`` keeps the old run in place until the new one has
+its result: the new checkpoints go to a staging folder, and the old run's files are
+replaced only when the new report is published. The run folder is locked while the fit
+writes it (``dvr.io.rundir.locked``): a second command on it exits 2 naming the pid. Prints
 the run folder and then the report page ``RUN_DIR/report.html``: the last line of stdout
 is the report's path.
 """
@@ -43,7 +48,9 @@ is the report's path.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -160,12 +167,22 @@ def _number(flag, v, *, kind=float, low=0.0, strict=False, what=None):
 
 def check_arguments(args) -> None:
     """Validate the numbers of parsed ``args`` (before anything is read or rendered)."""
-    if args.knots is None or args.knots < 2:
-        raise bad(_F, "--knots", args.knots, "an integer R >= 2")
+    from dvr.model import check_knots
+
+    from .problem import check_knots_memory
+
+    check_knots(_F, "--knots", args.knots)
+    check_knots_memory(_F, "--knots", args.knots)
     _number("--max-steps", args.max_steps, kind=int, low=1)
+    _number("--seed", args.seed, kind=int, what="an integer >= 0 (NumPy's seeds are)")
+    _number("--target-seed", args.target_seed, kind=int, what="an integer >= 0 (NumPy's seeds are)")
     _number("--time-budget", args.time_budget, strict=True, what="seconds > 0")
-    _number("--noise", args.noise, strict=True,
-            what="a standard deviation > 0 relative to the peak")
+    from .problem import NOISE_RANGE
+
+    lo, hi = NOISE_RANGE
+    if args.noise is not None and not (math.isfinite(args.noise) and lo <= args.noise <= hi):
+        raise bad(_F, "--noise", args.noise,
+                  f"a standard deviation from {lo:g} to {hi:g} relative to the peak")
     _number("--target-noise", args.target_noise, what="a standard deviation >= 0")
     _number("--target-step", args.target_step, strict=True,
             what="a finite fraction > 0 of the smallest voxel spacing")
@@ -204,6 +221,13 @@ def build_problem(args):
                                          "no image)")
     if images and args.views != "scene":
         raise bad(_F, "--views", args.views, "'scene' (the scene's cameras name their target images)")
+    n_cams = len(scene.cameras)
+    if real and args.views == "scene" and not 0 <= (
+            2 if args.heldout is None else args.heldout) < n_cams:
+        raise bad(_F, "--heldout", "the default 2" if args.heldout is None else args.heldout,
+                  f"an integer 0 <= K < {n_cams} (the last K target views are held out of the "
+                  f"fit, and the scene has {n_cams} camera{'s' if n_cams != 1 else ''}; "
+                  "--heldout 0 fits them all)")
     synthetic = None
     if not real:
         synthetic = SyntheticTargets(args.target_renderer, args.target_step, args.target_noise,
@@ -265,65 +289,65 @@ def _targets_inside(args, out: Path) -> bool:
 
 
 def run(args, callback=None) -> int:
-    """Run ``dvr fit`` for parsed ``args``: 0 when done, 130 when interrupted (module
+    """Run ``dvr fit`` for parsed ``args``: 0 when done, 130 (143, 129) when interrupted (module
     docstring). Bad input raises (``dvr.cli`` turns it into a message and exit 2)."""
     from .checkpoint import CHECKPOINT_NAME
     from .driver import fit
     from .html_report import write_html
     from dvr.interrupts import sigint_deferred, sigint_policy
     from .report import write_report
-    from dvr.io.rundir import FIT_OWNED, FIT_REPORT, claim, clear, publish, staging
+    from dvr.io.rundir import FIT_OWNED, FIT_REPORT, claim, locked, publish, staging
 
     check_arguments(args)
     workers, address = getattr(args, "workers", None), getattr(args, "ray_address", None)
     if workers is not None or address is not None:
         _check_workers(args, workers)
-    out = claim(_F, "--out", args.out, FIT_OWNED, overwrite=args.overwrite,
-                resume=args.resume, resume_file=CHECKPOINT_NAME)
-    if args.overwrite and _targets_inside(args, out):
-        raise bad(_F, "--overwrite", True, f"a run folder other than the one --targets "
-                                           f"{args.targets!r} lies in (it would be removed)")
-    with sigint_policy() as sig:
-        problem = build_problem(args)
-        if workers is not None:
-            from .model import BLOCK_RAYS, ray_blocks
+    with locked(_F, "--out", args.out):  # no second command writes this folder meanwhile
+        out = claim(_F, "--out", args.out, FIT_OWNED, overwrite=args.overwrite,
+                    resume=args.resume, resume_file=CHECKPOINT_NAME)
+        if args.overwrite and _targets_inside(args, out):
+            raise bad(_F, "--overwrite", True, f"a run folder other than the one --targets "
+                                               f"{args.targets!r} lies in (it would be removed)")
+        with sigint_policy() as sig, contextlib.ExitStack() as stack:
+            problem = build_problem(args)
+            if workers is not None:
+                from .model import BLOCK_RAYS, ray_blocks
 
-            n = len(ray_blocks(problem))
-            if workers > n:
-                raise bad(_F, "--workers", workers, f"at most {n} (the ray blocks of the training "
-                                                    f"views: each view's hit rays in blocks of at "
-                                                    f"most {BLOCK_RAYS}; each worker renders one at least)")
-        if args.overwrite:
-            clear(out, FIT_OWNED)
-        created = not out.exists()
-        out.mkdir(parents=True, exist_ok=True)
-        try:
+                n = len(ray_blocks(problem))
+                if workers > n:
+                    raise bad(_F, "--workers", workers, f"at most {n} (the ray blocks of the training "
+                                                        f"views: each view's hit rays in blocks of at "
+                                                        f"most {BLOCK_RAYS}; each worker renders one at least)")
+            # --overwrite: the new run's checkpoints go to a staging folder, and the old run
+            # stays in place until the new one has its result (published below, all at once)
+            run_dir = stack.enter_context(staging(out, FIT_OWNED)) if args.overwrite else out
             result = fit(problem, args.solver, init=args.init, seed=args.seed,
                          max_steps=args.max_steps, time_budget=args.time_budget,
-                         rtol=args.rtol, atol=args.atol, run_dir=out, resume=args.resume,
+                         rtol=args.rtol, atol=args.atol, run_dir=run_dir, resume=args.resume,
                          callback=callback, progress=not args.no_progress,
                          jacobian=args.jacobian, workers=workers, ray_address=address)
-        except BaseException:
-            if created and not any(out.iterdir()):
-                out.rmdir()  # interrupted or failed before the first checkpoint
-            raise
-        with sigint_deferred():  # nothing interrupts writing the result
-            with staging(out, FIT_REPORT) as stage:
-                m = write_report(stage, result, images=not args.no_images,
-                                 extra={"scene": str(args.scene), "targets": args.targets,
-                                        "argv": list(sys.argv), "cli_options": vars(args)})
-                # the page names its run folder: it is rebuilt from the files in place
-                (stage / m["report"]).unlink(missing_ok=True)
-                publish(stage, out, FIT_REPORT, last=("metrics.json",))
-            write_html(out)
-            line = (f"[fit] {result.solver}: {result.iterations} iterations ({result.status}), "
-                    f"loss {result.best_loss:.4g}")
-            if m.get("heldout"):
-                line += f", held-out PSNR {m['heldout']['psnr']:.2f} dB"
-            if m.get("tf_error"):
-                line += f", TF error κ {m['tf_error']['kappa']:.3g} q {m['tf_error']['q']:.3g}"
-            print(line, file=sys.stderr)
-            print(out)  # the run folder, then the report page: the last line of stdout
-            print(out / m["report"])
+            with sigint_deferred():  # nothing interrupts writing the result
+                with staging(out, FIT_REPORT) as stage:
+                    m = write_report(stage, result, images=not args.no_images,
+                                     extra={"scene": str(args.scene), "targets": args.targets,
+                                            "argv": list(sys.argv), "cli_options": vars(args)})
+                    # the page names its run folder: it is rebuilt from the files in place
+                    (stage / m["report"]).unlink(missing_ok=True)
+                    if run_dir is not out and (run_dir / CHECKPOINT_NAME).is_file():
+                        os.replace(run_dir / CHECKPOINT_NAME, stage / CHECKPOINT_NAME)
+                    publish(stage, out, FIT_OWNED if run_dir is not out else FIT_REPORT,
+                            last=("metrics.json",))
+                write_html(out)
+                line = (f"[fit] {result.solver}: {result.iterations} iterations ({result.status}), "
+                        f"loss {result.best_loss:.4g}")
+                if m.get("heldout"):
+                    line += f", held-out PSNR {m['heldout']['psnr']:.2f} dB"
+                if m.get("tf_error"):
+                    line += f", TF error κ {m['tf_error']['kappa']:.3g} q {m['tf_error']['q']:.3g}"
+                print(line, file=sys.stderr)
+                print(out)  # the run folder, then the report page: the last line of stdout
+                print(out / m["report"])
     late = sig is not None and sig.deferred > 0
-    return 130 if result.status == "interrupted" or late else 0
+    if result.status == "interrupted" or late:
+        return 130 if sig is None else sig.status  # 143 after SIGTERM, 129 after SIGHUP
+    return 0

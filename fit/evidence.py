@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dvr.errors import bad
+
 __all__ = ["Evidence", "evidence", "posterior", "initial_lambda", "LAM_RANGE"]
 
 #: λ is kept within this range (a linear truth has ‖Lθ‖ → 0 and would send α to infinity)
@@ -52,6 +54,16 @@ class Evidence:
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
+
+
+def _beta(sigma) -> float:
+    """β = 1/σ², refused where it is not a finite positive float64 (σ beyond ~1e±150)."""
+    with np.errstate(over="ignore", divide="ignore", under="ignore"):
+        b = float(1.0 / np.float64(sigma) ** 2) if sigma is not None and sigma > 0 else np.inf
+    if not (np.isfinite(b) and b > 0):
+        raise bad("evidence", "sigma", sigma, "a noise standard deviation whose square is a "
+                                              "finite positive number (about 1e-150 to 1e150)")
+    return b
 
 
 def _trace_term(H, LtL, alpha, beta):
@@ -77,7 +89,7 @@ def evidence(problem, blocks, theta, lam: float, sigma: float | None = None,
     S = max(float(S), 1e-300)
     floor = getattr(problem, "noise_floor", None)
     b_max = np.inf if (sigma is not None or not floor) else 1.0 / floor ** 2
-    beta = 1.0 / sigma ** 2 if sigma is not None else min(max(N - P, 1) / S, b_max)
+    beta = _beta(sigma) if sigma is not None else min(max(N - P, 1) / S, b_max)
     alpha = (float(lam) if fix_lam else max(float(lam), LAM_RANGE[0])) * M * beta
     it = 0
     for it in range(1, iters + 1):
@@ -127,7 +139,7 @@ def posterior(problem, blocks, theta, lam: float, sigma: float, meat=None, step_
     from .sandwich import model_error_sigma
 
     H, _, _ = blocks.theta_system()
-    beta = 1.0 / sigma ** 2
+    beta = _beta(sigma)
     L = problem.prior.matrix()
     LtL = L.T @ L
     alpha = lam * problem.n_residuals * beta if lam > 0 else 0.0

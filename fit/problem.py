@@ -87,6 +87,25 @@ __all__ = ["FitProblem", "RGB_START_OPACITY"]
 #: targets without alpha: the flat start's mean opacity ā is at least this
 RGB_START_OPACITY = 0.5
 
+#: the per-pixel noise σ a problem accepts, relative to the peak radiance: beyond it σ²
+#: under- or overflows in float64 (the evidence's β = 1/σ²), and no image is that noisy
+NOISE_RANGE = (1e-10, 1e10)
+
+#: float64 matrices of 4R × 4R a fit holds at once (the prior's L and LᵀL, the normal
+#: equations H, the evidence's A and its solve, the posterior's pseudo-inverse)
+KNOT_MATRICES = 6
+
+
+def check_knots_memory(func: str, param: str, knots: int) -> None:
+    """Refuse, before anything is allocated, a knot count R whose 4R × 4R float64 matrices
+    (:data:`KNOT_MATRICES` of them) do not fit in the memory available now; the message
+    says to use fewer knots."""
+    from dvr.model.memory import check_memory
+
+    n = 4 * int(knots)
+    check_memory(KNOT_MATRICES * 8 * n * n, func, param, f"{int(knots):,} knots",
+                 "use fewer knots (--knots)")
+
 
 @dataclass
 class FitProblem:
@@ -150,6 +169,7 @@ class FitProblem:
         self.cameras = cams
         self.width, self.height = int(W), int(H)
         self.knots = check_knots(f, "knots", self.knots)
+        check_knots_memory(f, "knots", self.knots)
         if not isinstance(self.settings, RenderSettings) or self.settings.double:
             raise bad(f, "settings", self.settings, "a dvr.RenderSettings with double=False")
         self.targets = check_images(f, "targets", self.targets, len(cams), H, W)
@@ -223,19 +243,27 @@ class FitProblem:
 
     @staticmethod
     def _check_noise(f, noise, V, H, W):
+        lo, hi = NOISE_RANGE
         if noise is None:
             return None
         if np.ndim(noise) == 0:
-            if isinstance(noise, bool) or not (np.isfinite(noise) and noise > 0):
-                raise bad(f, "noise", noise, "None (estimated) or a standard deviation > 0 "
-                                            "relative to the peak radiance")
+            try:
+                ok = not isinstance(noise, (bool, str)) and lo <= float(noise) <= hi
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise bad(f, "noise", noise, f"None (estimated) or a standard deviation from {lo:g} "
+                                            f"to {hi:g} relative to the peak radiance")
             return float(noise)
-        a = np.asarray(noise, dtype=np.float64)
+        try:
+            a = np.asarray(noise, dtype=np.float64)
+        except (TypeError, ValueError):
+            a = np.zeros(0)
         if a.shape == (V, H, W):
             a = np.repeat(a[..., None], 4, axis=3)
-        if a.shape != (V, H, W, 4) or not np.all(np.isfinite(a)) or np.any(a <= 0):
-            raise bad(f, "noise", noise, f"a number > 0 or an array of standard deviations > 0 "
-                                         f"of shape ({V}, {H}, {W}) or ({V}, {H}, {W}, 4)")
+        if a.shape != (V, H, W, 4) or not np.all((a >= lo) & (a <= hi)):
+            raise bad(f, "noise", noise, f"a number or an array of standard deviations from {lo:g} "
+                                         f"to {hi:g} of shape ({V}, {H}, {W}) or ({V}, {H}, {W}, 4)")
         return a
 
     @property
@@ -455,6 +483,9 @@ class FitProblem:
         (synthetic): extra orbit views (default 4) around the scene's cameras, see
         :func:`heldout_cameras`. ``smoothness``, ``noise``, ``loss``: as the fields."""
         f = "FitProblem.from_scene"
+        if not hasattr(scene, "cameras") or not hasattr(scene, "volume"):
+            raise bad(f, "scene", scene, "a dvr.io.Scene (a scene file is read by "
+                                         "dvr.io.load_scene(path) first)", TypeError)
         cams = list(scene.cameras)
         scene_cams = cams
         series = list(getattr(scene, "volumes", None) or [scene.volume])

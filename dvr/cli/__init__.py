@@ -4,7 +4,8 @@ Each command lives in its own module exposing ``add_arguments(parser)`` and
 ``run(args) -> exit status``; it is imported only when chosen, so ``dvr render`` does not
 load Mitsuba or the fitting code. Bad input of any kind (a ``ValueError``, a missing or
 unwritable file, too little memory) becomes a one-line message naming the command and
-exit status 2; Ctrl-C exits with 130.
+exit status 2; Ctrl-C exits with 130, SIGTERM with 143 and SIGHUP with 129
+(``dvr.interrupts``: a fit writes its best result first).
 """
 
 from __future__ import annotations
@@ -52,7 +53,8 @@ def _top_parser() -> argparse.ArgumentParser:
 def error_message(e: BaseException) -> str:
     """One line for an error that reached the command line."""
     if isinstance(e, MemoryError):
-        return f"out of memory ({str(e) or 'the arrays of this run do not fit'}); use fewer or smaller views"
+        return (f"out of memory ({str(e) or 'the arrays of this run do not fit'}); make the run "
+                "smaller: fewer or smaller views, fewer knots, a smaller volume")
     if isinstance(e, OSError) and e.filename is not None and not str(e).startswith(("load", "read")):
         return f"{e.filename}: {e.strerror or e}"
     return " ".join(str(e).split()) or type(e).__name__
@@ -100,24 +102,26 @@ def main(argv=None) -> int:
 
 
 def _run(mod, name: str, args) -> int:
-    """``mod.run(args)`` with bad input as a one-line message (2) and Ctrl-C as 130."""
+    """``mod.run(args)`` with bad input as a one-line message (2) and Ctrl-C as 130
+    (SIGTERM 143, SIGHUP 129: :attr:`dvr.interrupts.Sigint.status`)."""
     from ..interrupts import is_interrupt, sigint_policy
 
     with sigint_policy() as sig:
         pressed = (lambda: sig is not None and sig.presses > 0)
+        status = (lambda: 130 if sig is None else sig.status)
         try:
             return int(mod.run(args) or 0)
         except (ValueError, OSError, MemoryError) as e:
             if pressed():
                 print(f"dvr {name}: interrupted", file=sys.stderr)
-                return 130
+                return status()
             print(f"dvr {name}: error: {error_message(e)}", file=sys.stderr)
             return 2
         except (KeyboardInterrupt, RuntimeError) as e:  # RuntimeError: Dr.Jit/JAX-wrapped
             if not (isinstance(e, KeyboardInterrupt) or pressed() or is_interrupt(e)):
                 raise
             print(f"dvr {name}: interrupted", file=sys.stderr)
-            return 130
+            return status()
 
 
 if __name__ == "__main__":

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import bad, finite_array
+from .memory import BYTES_PER_RAY, check_memory
+from .volume import WORLD_LIMIT
 
 
 def _vec3(func, name, v):
@@ -39,6 +41,9 @@ class Camera:
     def __post_init__(self):
         f = "Camera"
         eye, tgt, up = _vec3(f, "eye", self.eye), _vec3(f, "target", self.target), _vec3(f, "up", self.up)
+        for name, v in (("eye", eye), ("target", tgt)):
+            if np.any(np.abs(v) > WORLD_LIMIT):
+                raise bad(f, name, getattr(self, name), f"coordinates within ±{WORLD_LIMIT:g} world units")
         if np.linalg.norm(tgt - eye) == 0:
             raise bad(f, "target", self.target, "a point different from eye")
         fwd = (tgt - eye) / np.linalg.norm(tgt - eye)
@@ -98,11 +103,39 @@ class Camera:
         return replace(self, width=int(width), height_px=int(height_px))
 
 
+#: bytes a view takes besides its rays (the Camera and its vectors), rounded up
+BYTES_PER_VIEW = 1024
+
+
+def check_view_count(func: str, param: str, n, width: int = 256, height_px: int = 256) -> int:
+    """``n`` as an int >= 1 whose views of ``width`` × ``height_px`` and their rays fit in
+    the memory available now (``dvr.model.rays.check_memory``), checked before any view is
+    made; the message says to use fewer views. (Where one view alone does not fit, the
+    image size is at fault: that is left to the renderer's check, which names it.)"""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise bad(func, param, n, "an integer number of views >= 1")
+    n = int(n)
+    one = BYTES_PER_VIEW + int(width) * int(height_px) * BYTES_PER_RAY
+    try:  # one view that does not fit is the image size's fault: the renderer names it
+        check_memory(one, func, param, "")
+    except ValueError:
+        return n
+    check_memory(n * one, func, param,
+                 f"{n:,} views of {int(width)} x {int(height_px)}",
+                 f"use fewer views ({param}) or smaller ones")
+    return n
+
+
+def _check_distance(func: str, distance) -> None:
+    if not (isinstance(distance, (int, float, np.integer, np.floating)) and 0 < distance <= WORLD_LIMIT):
+        raise bad(func, "distance", distance, f"a distance > 0 and <= {WORLD_LIMIT:g} world units")
+
+
 def orbit(n: int, target, distance: float, *, elevation: float = 20.0, azimuth: float = 0.0,
           **camera_kw) -> list[Camera]:
     """``n`` views on a circle at ``elevation`` degrees, azimuths ``azimuth + 360°·i/n``."""
-    if int(n) < 1:
-        raise bad("orbit", "n", n, "an integer >= 1")
+    n = check_view_count("orbit", "n", n, camera_kw.get("width", 256), camera_kw.get("height_px", 256))
+    _check_distance("orbit", distance)
     if not distance > 0:
         raise bad("orbit", "distance", distance, "a distance > 0")
     t = np.asarray(target, dtype=np.float64)
@@ -117,8 +150,9 @@ def orbit(n: int, target, distance: float, *, elevation: float = 20.0, azimuth: 
 
 def fibonacci_sphere(n: int, target, distance: float, **camera_kw) -> list[Camera]:
     """``n`` views on a Fibonacci sphere: ``z_i = 1 − (2i+1)/n``, ``φ_i = i·π(3 − √5)``."""
-    if int(n) < 1:
-        raise bad("fibonacci_sphere", "n", n, "an integer >= 1")
+    n = check_view_count("fibonacci_sphere", "n", n, camera_kw.get("width", 256),
+                         camera_kw.get("height_px", 256))
+    _check_distance("fibonacci_sphere", distance)
     if not distance > 0:
         raise bad("fibonacci_sphere", "distance", distance, "a distance > 0")
     t = np.asarray(target, dtype=np.float64)

@@ -12,42 +12,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import bad
-from .camera import intersect_box
+from .camera import Camera, intersect_box
+from .memory import BYTES_PER_RAY, check_memory
 from .volume import Volume
 
 __all__ = ["Rays", "jitter_offsets", "check_ray_memory", "check_memory", "BYTES_PER_RAY"]
-
-#: host and device bytes a render holds per ray (origins, directions, intervals and offsets
-#: in float64/float32, the device copy, RGBA out, and the adjoint's C and T), rounded up
-BYTES_PER_RAY = 320
-
-
-def _available_memory() -> int | None:
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        import os
-
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
-def check_memory(need: int, where: str, param: str, got: str) -> None:
-    """Refuse (``ValueError`` naming ``where``, ``param`` and ``got``, with the numbers)
-    work that needs ``need`` bytes when more than 80 % of the memory available now
-    (``MemAvailable``) would be taken, before anything is allocated."""
-    avail = _available_memory()
-    if avail is not None and need > 0.8 * avail:
-        raise bad(where, param, got,
-                  f"a size that fits in memory: about {need / 2 ** 30:.1f} GiB would be "
-                  f"needed and {avail / 2 ** 30:.1f} GiB are available; use fewer or smaller "
-                  "views")
 
 
 def check_ray_memory(count: int, where: str, bytes_per_ray: int = BYTES_PER_RAY) -> None:
@@ -95,7 +64,21 @@ class Rays:
         """The rays of every camera, concatenated in camera order (row-major per view);
         with ``jitter_seed`` the offsets are drawn for all of them together. ``only``:
         indices of the cameras to keep (their offsets stay those of the full draw)."""
-        cams = list(cameras)
+        f = "Rays.from_cameras"
+        if isinstance(cameras, Camera):
+            cameras = [cameras]
+        try:
+            cams = list(cameras)
+        except TypeError:
+            raise bad(f, "cameras", cameras, "a list of dvr.Camera") from None
+        if not cams:
+            raise bad(f, "cameras", cams, "at least one dvr.Camera")
+        wrong = [i for i, c in enumerate(cams) if not isinstance(c, Camera)]
+        if wrong:
+            raise bad(f, "cameras", cameras, f"a list of dvr.Camera (entry {wrong[0]} is a "
+                                             f"{type(cams[wrong[0]]).__name__})")
+        if not isinstance(volume, Volume):
+            raise bad(f, "volume", volume, "a dvr.Volume")
         idx = range(len(cams)) if only is None else [int(i) for i in only]
         check_ray_memory(sum(cams[i].pixels for i in idx), "Rays.from_cameras")
         o, d = zip(*(cams[i].rays() for i in idx))
