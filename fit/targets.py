@@ -68,7 +68,8 @@ def _suffix_list() -> str:
 def target_files(directory, n_views: int) -> list[Path]:
     """The target files ``view_000.<ext> … view_{n−1}.<ext>`` of ``directory``, checked:
     the directory exists, holds exactly ``n_views`` files named ``view_NNN.<ext>`` of one
-    format (:data:`TARGET_FORMATS`; ``.jpg`` and ``.jpeg`` are one) and each of them exists
+    format (:data:`TARGET_FORMATS`; ``.jpg`` and ``.jpeg`` are one; beside EXR files other
+    formats are previews and ignored, as ``dvr render`` writes them) and each of them exists
     (else ``FileNotFoundError``/``ValueError`` naming what is wrong)."""
     f = "load_targets"
     d = Path(directory)
@@ -85,6 +86,11 @@ def target_files(directory, n_views: int) -> list[Path]:
                                                   f"(ext one of {_suffix_list()}); it holds none",
                   FileNotFoundError)
     formats = sorted({TARGET_FORMATS[p.suffix.lower()] for ps in found.values() for p in ps})
+    if len(formats) > 1 and "exr" in formats:
+        # a `dvr render` folder: view_NNN.exr is the float data, view_NNN.png its preview
+        found = {i: [p for p in ps if TARGET_FORMATS[p.suffix.lower()] == "exr"] for i, ps in found.items()}
+        found = {i: ps for i, ps in found.items() if ps}
+        formats = ["exr"]
     if len(formats) > 1:
         examples = sorted(p.name for ps in found.values() for p in ps)[:6]
         raise bad(f, "directory", str(directory), f"target views of one format (found {', '.join(formats)}: "

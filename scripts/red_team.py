@@ -1,7 +1,7 @@
 """The red-team list: what every bad input of the test suite makes ``dvr`` print.
 
 Runs the command-line tests (``tests/cli``, ``tests/fit/test_reliability.py``,
-``tests/fit/test_fit_cli.py``, ``tests/fit/test_red_team.py``: the red team's cases of
+``tests/fit/test_fit_cli.py``, ``tests/fit/test_red_team_api.py``: the red team's cases of
 round 3) with ``DVR_RED_TEAM_LOG`` set (``tests/conftest.py`` logs
 every in-process ``dvr`` call), then writes a Markdown table of the calls that failed —
 command line, exit status, the one line printed — to ``--out`` (default stdout), and a
@@ -23,7 +23,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = ["tests/cli", "tests/fit/test_reliability.py", "tests/fit/test_fit_cli.py",
-         "tests/fit/test_red_team.py"]
+         "tests/fit/test_red_team_api.py"]
 
 
 def main(argv=None) -> int:
