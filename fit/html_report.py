@@ -35,7 +35,27 @@ from pathlib import Path
 from dvr.errors import bad
 from dvr.io.html import esc, figure, fmt, img, page, section, table, write_page
 
-__all__ = ["write_html", "load_metrics", "repeat_command"]
+from .evidence import LAM_RANGE
+from .report import fmt_psnr, fmt_ssim
+
+__all__ = ["write_html", "load_metrics", "repeat_command", "verdict", "target_source",
+           "STATUS_MEANING"]
+
+#: what each end of a fit means, for the reader (``{patience}`` and ``{stall}`` come from
+#: the run's solver options)
+STATUS_MEANING = {
+    "converged": "the solver's stopping test passed (or the loss fell below ftol): more "
+                 "iterations would not change the result",
+    "stalled": "the normal end of a float32 fit: the best loss fell by less than {stall} "
+               "within {patience} iterations, so the fit stopped at its best iterate (the "
+               "solver's own tolerance test rarely fires at round-off)",
+    "max_steps": "the iteration limit (--max-steps) was reached while the loss may still be "
+                 "falling: --resume continues the fit",
+    "time_budget": "the time budget (--time-budget) ran out while the loss may still be "
+                   "falling: --resume continues the fit",
+    "interrupted": "stopped by Ctrl-C: the best iterate so far was written; --resume "
+                   "continues the fit",
+}
 
 _VIEW = re.compile(r"^(train|heldout)_(\d+)\.png$")
 
@@ -106,7 +126,178 @@ def _ranges(ks) -> str:
 
 
 def _db(x) -> str:
-    return "—" if x is None else ("∞" if x == "inf" else f"{float(x):.2f}")
+    """A PSNR without its unit, for the sortable table (:func:`fit.report.fmt_psnr`)."""
+    return fmt_psnr(x).removesuffix(" dB")
+
+
+def _views_n(n, what: str) -> str:
+    """``"1 training view"`` / ``"4 training views"``."""
+    return f"{fmt(n)} {what} view" + ("" if n == 1 else "s")
+
+
+def target_source(m: dict) -> tuple[str, str]:
+    """``(kind, sentence)``: what a run fitted to what, from its ``metrics.json``. ``kind``
+    is ``"inverse crime"`` (dvr's own renders: the same renderer, rays, step and knots as
+    the fit — a check of the solver, not of the model), ``"reference"`` (synthetic targets
+    from the independent JAX reference at a finer step), ``"synthetic"`` (a known truth,
+    renderer not recorded: a fit from Python), ``"user targets"`` (``--targets``: no
+    known truth) or ``"unknown"`` (an older run folder)."""
+    cli = m.get("cli_options") if isinstance(m.get("cli_options"), dict) else {}
+    noise = cli.get("target_noise") or 0
+    noisy = (f"with Gaussian noise σ = {fmt(noise, 3)} of the peak added" if noise
+             else "noise-free")
+    if m.get("targets"):
+        return "user targets", (f"user targets: the images in {m['targets']} (no known truth, so "
+                                "the TF error cannot be measured; the held-out views are the check)")
+    if isinstance(m.get("tf_error"), dict) or (m.get("scene") and "targets" in m):
+        r = cli.get("target_renderer")
+        if r == "reference":
+            step = cli.get("target_step")
+            return "reference", ("synthetic from the reference: targets rendered by the independent "
+                                 "float64 JAX renderer (dvr.verify.reference) at "
+                                 + (f"step {fmt(step, 3)}" if step else "a fifth of the fit's step")
+                                 + f", {noisy}, fitted by dvr")
+        if r == "dvr":
+            return "inverse crime", (f"synthetic inverse crime: dvr fitted its own {noisy} renders "
+                                     "(the same renderer, rays and step), so a high PSNR shows "
+                                     "that the solver converged, not that the model fits real "
+                                     "images")
+        return "synthetic", ("synthetic: targets rendered from the scene's own transfer function "
+                             "(the truth is known; which renderer made them is not recorded)")
+    return "unknown", "targets of unknown origin (the run folder does not record them)"
+
+
+def _status_meaning(m: dict) -> str:
+    st = m.get("status")
+    opts = m.get("options") if isinstance(m.get("options"), dict) else {}
+    text = STATUS_MEANING.get(st)
+    if text is None:
+        return m.get("message") or f"status {st!r} (no explanation known to this version)"
+    stall = opts.get("stall_rtol")
+    text = text.format(stall=f"{100 * stall:g} %" if isinstance(stall, (int, float)) else "0.1 %",
+                       patience=opts.get("patience") or 10)
+    msg = m.get("message")
+    return text + (f" (solver: {msg})" if msg else "")
+
+
+def _lam_sentence(m: dict) -> tuple[str, bool]:
+    """The prior weight λ in words, and whether it sits at a limit of ``LAM_RANGE``."""
+    lam = _get(m, "evidence", "lam")
+    lam = _get(m, "uncertainty", "lam") if lam is None else lam
+    smooth = _get(m, "problem", "smoothness")
+    if lam is None:
+        return (f"prior weight λ = {fmt(smooth, 3)}" if smooth is not None else "prior weight λ not recorded"), False
+    lo, hi = LAM_RANGE
+    if smooth not in (None, "auto"):
+        return f"prior weight λ = {fmt(lam, 3)} fixed by --smoothness", False
+    if lam <= lo * (1 + 1e-6):
+        return (f"prior weight λ = {fmt(lam, 3)} is AT THE FLOOR of its range {fmt(lo)}…{fmt(hi)} "
+                "(fit.evidence.LAM_RANGE): the evidence wants a weaker prior than allowed — the "
+                "images alone pin the curve (noise-free targets leave no noise to balance it "
+                "against)"), True
+    if lam >= hi * (1 - 1e-6):
+        return (f"prior weight λ = {fmt(lam, 3)} is AT THE CEILING of its range {fmt(lo)}…{fmt(hi)} "
+                "(fit.evidence.LAM_RANGE): the prior dominates, the fitted curve is as smooth as "
+                "allowed"), True
+    return f"prior weight λ = {fmt(lam, 3)} from the evidence, inside its range {fmt(lo)}…{fmt(hi)}", False
+
+
+def _band_sentence(m: dict) -> str:
+    if not isinstance(m.get("uncertainty"), dict):
+        return "no error bars (this run has no uncertainty estimate)"
+    c = m.get("calibration")
+    if not isinstance(c, dict):
+        return ("±1σ bands not checked: no known truth to compare with" if not isinstance(m.get("tf_error"), dict)
+                else "±1σ bands not checked (no identifiable knot values)")
+    f1, f2 = c.get("within_1sigma"), c.get("within_2sigma")
+    pct = f"{100 * f1:.0f} % within 1σ, {100 * f2:.0f} % within 2σ of the {fmt(c.get('values'))} identifiable knot values"
+    if f1 < 0.5 or f2 < 0.8:
+        judge = ("the bands are TOO NARROW: read them as a lower bound (the posterior is "
+                 "linearised and assumes the estimated noise; model error is not in it)")
+    elif f1 > 0.9:
+        judge = "the bands are conservative (wider than the errors)"
+    else:
+        judge = "consistent with calibrated bands"
+    return f"±1σ bands checked against the truth: {pct} (calibrated: 68 % / 95 %) — {judge}"
+
+
+def _knot_s(m: dict, k) -> str:
+    R = _get(m, "problem", "knots")
+    if R is None or k is None or R < 2:
+        return f"knot {fmt(k)}"
+    sv = int(k) / (R - 1)
+    vr = m.get("value_range")
+    raw = (f", raw value {fmt(vr[0] + sv * (vr[1] - vr[0]), 4)}"
+           if isinstance(vr, list) and len(vr) == 2 else "")
+    return f"knot {int(k)} (s = {sv:.3f}{raw})"
+
+
+def _worst_sentence(m: dict) -> str | None:
+    w = _get(m, "tf_error", "worst_knot")
+    if not isinstance(w, dict):
+        return None
+    if w.get("kappa") is None and w.get("q") is None:
+        return "no identifiable knot that the images see well enough to rank"
+    parts = []
+    for key, name in (("kappa", "κ"), ("q", "q")):
+        if w.get(key) is not None:
+            parts.append(f"{name} at {_knot_s(m, w.get(key + '_knot'))} is off by "
+                         f"{100 * float(w[key]):.3g} % of the truth's RMS")
+    return ("worst identifiable knot: " + "; ".join(parts)
+            + f" (of {fmt(w.get('knots_counted'))} knots the images see)")
+
+
+def verdict(m: dict) -> list[str]:
+    """The run in sentences, first the one-line verdict: ``[line, targets, ending, λ,
+    bands, worst knot]`` (plain text; the worst knot only with a known truth). Every
+    part comes from ``metrics.json`` (:func:`target_source`, :data:`STATUS_MEANING`,
+    ``fit.evidence.LAM_RANGE``, ``calibration``, ``tf_error.worst_knot``)."""
+    kind, src = target_source(m)
+    st = m.get("status") or "—"
+    lam, at_limit = _lam_sentence(m)
+    bands = _band_sentence(m)
+    worst = _worst_sentence(m)
+    train = m.get("train") if isinstance(m.get("train"), dict) else {}
+    head = {"inverse crime": "Synthetic inverse crime (dvr fitted its own renders)",
+            "reference": "Synthetic targets from the independent reference",
+            "synthetic": "Synthetic targets (known truth)",
+            "user targets": "User targets (no known truth)",
+            "unknown": "Targets of unknown origin"}[kind]
+    bits = [head, f"ended {st}" + (" (the normal end)" if st in ("stalled", "converged") else ""),
+            f"training PSNR {fmt_psnr(train.get('psnr'))}"]
+    ho = m.get("heldout")
+    bits.append(f"held-out PSNR {fmt_psnr(ho.get('psnr'))}" if isinstance(ho, dict)
+                else "no held-out views")
+    if isinstance(m.get("tf_error"), dict):
+        bits.append(f"TF error κ {fmt(m['tf_error'].get('kappa'), 3)}, q {fmt(m['tf_error'].get('q'), 3)}")
+    if at_limit:
+        bits.append("λ at a limit of its range")
+    c = m.get("calibration")
+    if isinstance(c, dict):
+        bits.append(f"bands cover the truth at {100 * c['within_1sigma']:.0f} % of knot values (68 % if calibrated)")
+    elif isinstance(m.get("uncertainty"), dict):
+        bits.append("bands not checked")
+    out = ["; ".join(bits) + ".", "Targets: " + src + ".",
+           f"Ended {st}: " + _status_meaning(m) + ".", lam[0].upper() + lam[1:] + ".",
+           bands[0].upper() + bands[1:] + "."]
+    if worst:
+        out.append(worst[0].upper() + worst[1:] + ".")
+    return out
+
+
+def _verdict_html(d: Path, m: dict) -> str:
+    lines = verdict(m)
+    body = (f'<p class="verdict" style="font-size:17px;font-weight:600">{esc(lines[0])}</p>'
+            "<ul>" + "".join(f"<li>{esc(x)}</li>" for x in lines[1:]) + "</ul>")
+    files = [f'<a href="{n}">{n}</a>' for n in ("transfer.toml", "metrics.json") if (d / n).is_file()]
+    if files:
+        body += ("<p>Files: " + ", ".join(files) + " (the fitted transfer function, with its "
+                 "one-sigma values; every number of this page).</p>")
+    if m.get("scene") and (d / "transfer.toml").is_file():
+        cmd = shlex.join(["dvr", "render", str(m["scene"]), "--transfer", str(d / "transfer.toml"),
+                          "--out", str(d / "render")])
+        body += f"<p>Next: render the scene with the fitted transfer function:</p><pre>{esc(cmd)}</pre>"
+    return body
 
 
 def _headline(m: dict) -> str:
@@ -117,7 +308,8 @@ def _headline(m: dict) -> str:
             rows.append((label, value, note))
 
     add("solver", m.get("solver"))
-    add("status", m.get("status"), m.get("message") or "")
+    if m.get("status") is not None:
+        add("status", m.get("status"), _status_meaning(m))
     it = m.get("iterations")
     if it is not None:
         add("iterations", f"{it}", f"accepted steps {fmt(m.get('accepted_steps'))}, best at "
@@ -130,21 +322,23 @@ def _headline(m: dict) -> str:
     for key, label in (("train", "training views"), ("heldout", "held-out views")):
         v = m.get(key)
         if isinstance(v, dict):
-            add(f"{label}: PSNR / SSIM", f"{_db(v.get('psnr'))} dB / {fmt(v.get('ssim'), 6)}",
-                f"{fmt(v.get('views'))} views; alpha PSNR {_db(v.get('psnr_alpha'))} dB")
+            add(f"{label}: PSNR / SSIM", f"{fmt_psnr(v.get('psnr'))} / {fmt_ssim(v.get('ssim'))}",
+                f"{_views_n(v.get('views'), label.split()[0])}; alpha PSNR {fmt_psnr(v.get('psnr_alpha'))}")
+    if isinstance(m.get("train"), dict) and "heldout" in m and not isinstance(m.get("heldout"), dict):
+        add("held-out views", "none", "nothing checks the fit on views it did not see")
     te = m.get("tf_error")
     if isinstance(te, dict):
-        worst = te.get("worst_knot")
+        worst = _worst_sentence(m)
         add("TF error κ / q", f"{fmt(te.get('kappa'), 3)} / {fmt(te.get('q'), 3)}",
-            (te.get("note") or "") + (f" (worst knot: {fmt(worst, 3)})" if worst is not None else ""))
+            (te.get("note") or "") + (f". {worst[0].upper() + worst[1:]}" if worst else ""))
     elif "tf_error" in m:
         add("TF error", "unknown", "the true transfer function is not known (targets given as images)")
     prob = m.get("problem")
     if isinstance(prob, dict):
         add("problem", f"{fmt(prob.get('unknowns'))} unknowns, {fmt(prob.get('knots'))} knots",
-            f"{fmt(prob.get('views'))} training views of {fmt(_get(prob, 'image_size', 1))} × "
+            f"{_views_n(prob.get('views'), 'training')} of {fmt(_get(prob, 'image_size', 1))} × "
             f"{fmt(_get(prob, 'image_size', 0))} px, {fmt(prob.get('hit_pixels'))} of "
-            f"{fmt(prob.get('pixels'))} pixels hit the volume, smoothness {fmt(prob.get('smoothness'))}")
+            f"{fmt(prob.get('pixels'))} pixels hit the volume, prior weight λ: {fmt(prob.get('smoothness'))}")
     rc = m.get("renderer_calls")
     if isinstance(rc, dict):
         add("renderer passes", ", ".join(f"{k} {v}" for k, v in rc.items()), m.get("renderer_calls_note") or "")
@@ -155,14 +349,30 @@ def _headline(m: dict) -> str:
     unc = m.get("uncertainty")
     if isinstance(unc, dict):
         ident = unc.get("identifiable")
-        if isinstance(ident, list):
-            bad_k = [i for i, ok in enumerate(ident) if not ok]
+        unknown = unc.get("unknown")
+        if not isinstance(unknown, list) and isinstance(ident, list):
+            unknown = [not ok for ok in ident]
+        if isinstance(unknown, list):
+            bad_k = [i for i, u in enumerate(unknown) if u]
             add("not identifiable", _ranges(bad_k) or "none",
-                f"knots whose one-sigma is unbounded or too large to tell (method: "
-                f"{unc.get('method') or '—'}); marked × in the TF plot")
+                f"knots with a value whose one-sigma exceeds it and is above the zero level "
+                f"(method: {unc.get('method') or '—'}); marked × in the TF plot")
+        zk, zq, zl = unc.get("zero_absorption"), unc.get("zero_emission"), unc.get("zero_level")
+        if isinstance(zk, list) and isinstance(zq, list):
+            kk = [i for i, z in enumerate(zk) if z]
+            qq = [i for i, z in enumerate(zq) if isinstance(z, list) and all(z)]
+            lev = (f"κ ≤ {fmt(zl.get('kappa'), 2)} / world unit, q ≤ {fmt(zl.get('q'), 2)}"
+                   if isinstance(zl, dict) else "the zero level")
+            add("indistinguishable from 0", f"κ: {_ranges(kk) or 'none'}; q: {_ranges(qq) or 'none'}",
+                f"knots whose value and one-sigma are both below {lev}: a change that small "
+                f"moves no pixel by more than the noise σ (fit.report.zero_levels); marked ○")
         if unc.get("sigma") is not None or unc.get("lam") is not None:
             add("noise σ / prior λ", f"{fmt(unc.get('sigma'), 3)} / {fmt(unc.get('lam'), 3)}",
-                "the noise (relative to the peak) and the prior weight the one-sigma bands assume")
+                "the noise (relative to the peak) and the prior weight λ the one-sigma bands assume")
+    c = m.get("calibration")
+    if isinstance(c, dict):
+        add("±1σ calibration", f"{100 * c['within_1sigma']:.0f} % / {100 * c['within_2sigma']:.0f} %",
+            c.get("note") or "")
     add("seed / start", f"{fmt(m.get('seed'))} / {fmt(m.get('init'))}" if "seed" in m or "init" in m else None,
         f"resumed from iteration {m['resumed_from']}" if m.get("resumed_from") else "")
     return table([(a, b, c) for a, b, c in rows], ("", "value", "note"), cls="headline")
@@ -170,12 +380,21 @@ def _headline(m: dict) -> str:
 
 def _pictures(d: Path, m: dict) -> str:
     out = []
-    unc = "; the bands are ±1σ per knot" if isinstance(m.get("uncertainty"), dict) else ""
+    unc = ("; the bands are ±1σ per knot, and the panels below draw σ per knot (log scale) "
+           "with the zero level dotted; × not identifiable, ○ indistinguishable from 0"
+           if isinstance(m.get("uncertainty"), dict) else "")
+    truth = (" fitted (solid) and true (dashed)" if isinstance(m.get("tf_error"), dict)
+             else " fitted")
+    traced = any(isinstance(t, list) and len(t) > 1 and t[1] is not None for t in m.get("trace") or [])
+    loss = ("Loss (log scale) and held-out PSNR against solver time" if traced else
+            "Loss (log scale) against solver time" + ("" if isinstance(m.get("heldout"), dict)
+                                                      else " (no held-out views)"))
     for name, caption in (
-            ("fit_tf.png", "Transfer function: fitted (solid) and, when known, true (dashed) emission q "
-                           "per channel and absorption κ over s, over the histogram of the s values the "
-                           "training rays sample (grey, log scale); orange: unobserved knots" + unc),
-            ("fit_loss.png", "Loss (log scale) and held-out PSNR against solver time")):
+            ("fit_tf.png", "Transfer function:" + truth + " emission q per channel and absorption "
+                           "κ over s (bottom axis; top axis: the volume's raw data values), over "
+                           "the histogram of the s values the training rays sample (grey, log "
+                           "scale); orange: unobserved knots" + unc),
+            ("fit_loss.png", loss)):
         f = d / name
         out.append(figure(f.read_bytes(), caption) if f.is_file() else
                    f'<p class="note">{esc(name)} is missing from the run folder.</p>')
@@ -201,7 +420,7 @@ def _views(d: Path, m: dict) -> str:
         key = 1e9 if p == "inf" else p
         label = "training" if kind == "train" else "held-out"
         rows.append(((esc(label), f"{0 if kind == 'train' else 1}{i:05d}"), (str(i), i),
-                     (esc(_db(p)), key), (esc(fmt(s, 6)), s),
+                     (esc(_db(p)), key), (esc(fmt_ssim(s)), s),
                      img(f.read_bytes(), f"{label} view {i}: target, fit, signed error, log error")))
     intro = ('<p class="note">Each figure: target | fit (the target\'s exposure) | signed error '
              '(fit − target)/peak with its colour bar | log₁₀ |fit − target|/peak with its colour '
@@ -249,7 +468,8 @@ def write_html(run_dir, out=None) -> Path:
     if m.get("solver"):
         sub.append(f"{m['solver']}, {m.get('status', '—')}")
     sub.append("page written " + datetime.datetime.now().strftime("%Y-%m-%d %H:%M"))
-    body = (section("At a glance", _headline(m), anchor="summary")
+    body = (section("Verdict", _verdict_html(d, m), anchor="verdict")
+            + section("At a glance", _headline(m), anchor="summary")
             + section("Transfer function and convergence", _pictures(d, m), anchor="plots")
             + section("Views", _views(d, m), anchor="views")
             + section("How this run was made", _options(m), anchor="options"))

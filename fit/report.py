@@ -34,7 +34,8 @@ from dvr.io import atomic_write_bytes, auto_exposure, save_transfer, tonemap, wr
 from .metrics import psnr, ssim
 
 __all__ = ["evaluate", "write_report", "plot_tf", "tf_figure", "plot_loss", "view_figure", "view_png",
-           "view_errors", "per_view_metrics"]
+           "view_errors", "per_view_metrics", "fmt_psnr", "fmt_ssim", "zero_levels", "knot_classes",
+           "calibration"]
 
 TF_NOTE = ("relative L2 error of the fitted q (R, G, B together) and κ against the true TF, "
            "evaluated at the centres of 1024 bins over s and weighted by the visible path "
@@ -46,9 +47,99 @@ TF_NOTE = ("relative L2 error of the fitted q (R, G, B together) and κ against 
 
 
 UNCERTAINTY_NOTE = ("one-sigma values of every knot from the Gauss-Newton posterior "
-                    "(H/σ² + α LᵀL)⁻¹ at the fit (fit.evidence.posterior), σ the noise given "
-                    "or estimated from the residuals; a knot whose sigma exceeds its value "
-                    "is not identifiable")
+                    "(H/σ² + λ·M/σ²·LᵀL)⁻¹ at the fit (fit.evidence.posterior), σ the noise "
+                    "given or estimated from the residuals, λ the prior weight of the loss, "
+                    "M the residual count; a knot value whose sigma exceeds it is not "
+                    "identifiable, unless value and sigma are both below the zero level "
+                    "(fit.report.zero_levels): then it is indistinguishable from 0")
+
+
+def fmt_psnr(x) -> str:
+    """A PSNR for every page and line of a run: ``"29.66 dB"`` (two decimals), ``"∞ dB"``
+    for an exact fit (``inf`` or the JSON string ``"inf"``), ``"—"`` for None."""
+    if x is None:
+        return "—"
+    if x == "inf" or (isinstance(x, float) and math.isinf(x) and x > 0):
+        return "∞ dB"
+    return f"{float(x):.2f} dB"
+
+
+def fmt_ssim(x) -> str:
+    """An SSIM for every page and line of a run: four decimals (``"0.9517"``); within
+    5e-5 of 1, where four decimals would print a bare ``"1.0000"``, the gap to 1 instead
+    (``"1 − 3.2e-09"``); ``"—"`` for None."""
+    if x is None:
+        return "—"
+    x = float(x)
+    if not math.isfinite(x):
+        return "—"
+    if x < 1 and 1 - x < 5e-5:
+        return f"1 − {1 - x:.1e}"
+    return f"{x:.4f}"
+
+
+def box_diagonal(volume) -> float:
+    """The length of the rendered box's diagonal in world units: ``‖shape·spacing‖`` (the
+    x, y, z extents of the ``(nz, ny, nx)`` cells; one spacing less per axis for
+    ``box = "points"``) — no ray is longer inside the volume."""
+    n = np.asarray(volume.data.shape[::-1], dtype=np.float64)
+    if getattr(volume, "box", "cells") == "points":
+        n = np.maximum(n - 1, 1)
+    return float(np.linalg.norm(n * np.asarray(volume.spacing, dtype=np.float64)))
+
+
+def zero_levels(noise: float, peak: float, diagonal: float) -> dict:
+    """The absolute levels below which a knot value is *indistinguishable from 0*:
+    ``{"kappa": σ/D (1 / world unit), "q": σ·peak/D (radiance / world unit)}``.
+
+    ``noise`` σ: the targets' noise relative to the peak (the residual unit of the fit:
+    given, or estimated from the residuals), ``peak``: the peak target radiance, ``D``:
+    the box diagonal (world units, :func:`box_diagonal`). Why: each knot's hat function is
+    at most 1, so moving one knot value by ε moves κ(s) (or q(s)) by at most ε at any s.
+    Along a ray (length ≤ D) the optical depth then moves by at most ε·D, hence the
+    transmittance and alpha by at most ε·D (``|e^{−a} − e^{−b}| ≤ |a − b|``) and the
+    radiance by at most C·ε·D ≤ peak·ε·D; a change of q by ε moves the radiance by at most
+    ε·D. With ε at these levels no pixel changes by more than σ (RGB relative to the
+    peak, alpha absolute): a κ or q value whose fit and one-sigma are both below its level
+    cannot be told from 0 by the images, and is known to be about 0 — not "unknown"."""
+    d = max(float(diagonal), 1e-300)
+    return {"kappa": float(noise) / d, "q": float(noise) * float(peak) / d}
+
+
+def knot_classes(theta, uncertainty, levels: dict) -> dict:
+    """Classify every knot value of a fit with one-sigma values.
+
+    ``theta`` ``(R, 4)``: the fitted knot values (q_R, q_G, q_B, κ per row), physical
+    units; ``uncertainty``: the posterior dict (``emission`` (R, 3), ``absorption`` (R,)
+    one-sigma values, ``fit.evidence.posterior``); ``levels``: :func:`zero_levels`. A
+    value is *identifiable* when σ ≤ value (relative test), *zero* (indistinguishable
+    from 0) when it is not but value and σ are both ≤ its level, *unknown* otherwise.
+    Returns ``{"zero_absorption": (R,) bool, "zero_emission": (R, 3) bool, "unknown": (R,)
+    bool (some value of the knot is unknown), "zero_level": levels}``."""
+    th = np.asarray(theta, dtype=np.float64)
+    sd = np.concatenate([np.asarray(uncertainty["emission"], np.float64),
+                         np.asarray(uncertainty["absorption"], np.float64)[:, None]], 1)
+    sd = np.where(np.isfinite(sd), sd, np.inf)
+    lev = np.array([levels["q"]] * 3 + [levels["kappa"]])
+    rel = sd <= th
+    zero = ~rel & (np.abs(th) <= lev) & (sd <= lev)
+    return {"zero_absorption": zero[:, 3], "zero_emission": zero[:, :3],
+            "unknown": (~rel & ~zero).any(axis=1), "zero_level": dict(levels)}
+
+
+def calibration(distances) -> dict | None:
+    """How far the ±1σ bands can be trusted, against a known truth: ``distances`` are
+    ``|θ − θ_true|/σ`` of the identifiable knot values (``fit.metrics.sigma_distances``).
+    Returns ``{"within_1sigma", "within_2sigma"}`` (fractions; 0.683 and 0.954 for
+    calibrated Gaussian errors) and ``"values"`` (how many), or None for no values."""
+    d = np.asarray(distances, dtype=np.float64).ravel()
+    if d.size == 0:
+        return None
+    return {"within_1sigma": float(np.mean(d <= 1)), "within_2sigma": float(np.mean(d <= 2)),
+            "values": int(d.size),
+            "note": "fraction of the identifiable knot values (q_R, q_G, q_B, κ) whose true "
+                    "value lies within 1σ / 2σ of the fit; calibrated Gaussian error bars "
+                    "give 0.683 / 0.954"}
 
 
 def uncertainty_table(unc) -> dict:
@@ -147,11 +238,21 @@ def evaluate(result) -> dict:
         "histogram_64": np.add.reduceat(p.hist_counts, np.arange(0, p.hist_counts.size,
                                                                  p.hist_counts.size // 64)).astype(int).tolist(),
     }
+    vols = list(getattr(p, "volumes", None) or [p.volume])
+    out["value_range"] = [float(min(v.value_range[0] for v in vols)),
+                          float(max(v.value_range[1] for v in vols))]
     unc = getattr(result, "uncertainty", None)
     if unc is not None:
         out["uncertainty"] = uncertainty_table(unc)
         out["uncertainty"].update(method=UNCERTAINTY_NOTE, sigma=_finite(unc["sigma"]),
                                   lam=_finite(unc["lam"]))
+        z = getattr(result, "z_best", None)
+        if z is not None and unc.get("sigma") is not None:
+            levels = zero_levels(unc["sigma"], p.peak, max(box_diagonal(v) for v in vols))
+            kc = knot_classes(p.params.theta(z), unc, levels)
+            out["uncertainty"].update(json_safe(kc))
+        dist = p.sigma_distances(result) if z is not None else None
+        out["calibration"] = calibration(dist) if dist is not None else None
     if getattr(result, "evidence", None):
         out["evidence"] = json_safe(result.evidence)
     if p.true_tf is not None:
@@ -190,11 +291,20 @@ def _check_uncertainty(func: str, unc, R: int):
         raise bad(func, "uncertainty['emission']", unc["emission"], f"({R}, 3) numbers") from None
     ident = unc.get("identifiable")
     ident = np.ones(R, bool) if ident is None else np.asarray(ident, dtype=bool).ravel()
-    if k.shape != (R,) or q.shape != (R, 3) or ident.shape != (R,):
+    unknown = unc.get("unknown")
+    unknown = ~ident if unknown is None else np.asarray(unknown, dtype=bool).ravel()
+    zk = unc.get("zero_absorption")
+    zk = np.zeros(R, bool) if zk is None else np.asarray(zk, dtype=bool).ravel()
+    zq = unc.get("zero_emission")
+    zq = np.zeros((R, 3), bool) if zq is None else np.asarray(zq, dtype=bool)
+    if (k.shape != (R,) or q.shape != (R, 3) or ident.shape != (R,) or unknown.shape != (R,)
+            or zk.shape != (R,) or zq.shape != (R, 3)):
         raise bad(func, "uncertainty", {"absorption": k.shape, "emission": q.shape,
                                         "identifiable": ident.shape},
                   f"absorption ({R},), emission ({R}, 3), identifiable ({R},) for R = {R} knots")
-    return {"absorption": k, "emission": q, "identifiable": ident, "method": unc.get("method")}
+    return {"absorption": k, "emission": q, "identifiable": ident, "unknown": unknown,
+            "zero_absorption": zk, "zero_emission": zq, "zero_level": unc.get("zero_level"),
+            "method": unc.get("method")}
 
 
 def plot_tf(path, problem, tf, true_tf=None, title: str = "", uncertainty=None) -> None:
@@ -202,17 +312,36 @@ def plot_tf(path, problem, tf, true_tf=None, title: str = "", uncertainty=None) 
     _save_fig(tf_figure(problem, tf, true_tf, title, uncertainty), path)
 
 
+def _value_axis(ax, problem):
+    """A secondary x axis on top of ``ax`` in the volume's raw values: value = lo + s·(hi − lo)
+    with ``(lo, hi)`` the ``value_range`` of the problem's volume(s)."""
+    vols = list(getattr(problem, "volumes", None) or [problem.volume])
+    lo = min(float(v.value_range[0]) for v in vols)
+    hi = max(float(v.value_range[1]) for v in vols)
+    top = ax.secondary_xaxis("top", functions=(lambda x: lo + x * (hi - lo),
+                                               lambda v: (v - lo) / (hi - lo)))
+    top.set_xlabel(f"raw data value ({lo:g} … {hi:g})", fontsize=8)
+    top.tick_params(labelsize=7)
+    return top
+
+
 def tf_figure(problem, tf, true_tf=None, title: str = "", uncertainty=None):
     """q per channel and κ over s, fitted (solid) and true (dashed), with the sampled-s
-    histogram (log scale, grey) behind them and unobserved knots' ranges shaded.
+    histogram (log scale, grey) behind them and unobserved knots' ranges shaded; the top
+    axis of each panel reads the volume's raw data values (``value_range``).
 
     ``uncertainty`` (the ``metrics.json`` / ``FitResult.uncertainty`` dict: one-sigma
     values per knot, ``absorption`` (R,), ``emission`` (R, 3), ``identifiable`` (R,)
-    bools, ``method``): the fitted curves get ±1σ bands (σ interpolated linearly between
-    knots, like the TF; bands clipped at 0 and at the plot's range, so an unbounded σ
-    does not flatten the plot), knots flagged not identifiable are marked × on the
-    axis and listed in the panel's legend. None: no bands. Returns the matplotlib figure
-    (two panels: q, then κ; each with a twin axis for the histogram)."""
+    bools, optionally ``unknown`` (R,), ``zero_absorption`` (R,), ``zero_emission``
+    (R, 3) and ``zero_level`` from :func:`knot_classes`, ``method``): the fitted curves
+    get ±1σ bands (σ interpolated linearly between knots, like the TF; clipped at 0 and at
+    the plot's range), and a small panel under each plot draws σ per knot on a log scale
+    (the bands are often thinner than a line at plot scale), with the zero level
+    as a dotted line. Knots with an unknown value (``unknown``, default: not
+    ``identifiable``) are marked × on the axis, values indistinguishable from 0 ○; both
+    are listed in the panel's legend. None: no bands, no σ panels. Returns the matplotlib
+    figure (q, then κ; each with a twin axis for the histogram, and the σ panels when
+    there is an uncertainty)."""
     plt = _plt()
     R = problem.knots
     unc = _check_uncertainty("plot_tf", uncertainty, R)
@@ -220,9 +349,15 @@ def tf_figure(problem, tf, true_tf=None, title: str = "", uncertainty=None):
     sk = np.linspace(0, 1, R)
     c = 0.5 * (problem.hist_edges[:-1] + problem.hist_edges[1:])
     h = problem.hist_counts
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    if unc is None:
+        fig, axes = plt.subplots(1, 2, figsize=(12, 4.4))
+        sig_axes = (None, None)
+    else:
+        fig, grid = plt.subplots(2, 2, figsize=(12, 6.2), sharex="col",
+                                 gridspec_kw={"height_ratios": [3, 1.25]})
+        axes, sig_axes = grid[0], grid[1]
     colours = ("tab:red", "tab:green", "tab:blue")
-    for ax, which in zip(axes, ("q", "kappa")):
+    for ax, sx, which in zip(axes, sig_axes, ("q", "kappa")):
         hx = ax.twinx()
         hx.fill_between(c, np.maximum(h, 0.5), 0.5, step="mid", color="0.85", lw=0)
         hx.set_yscale("log")
@@ -246,6 +381,7 @@ def tf_figure(problem, tf, true_tf=None, title: str = "", uncertainty=None):
             ax.plot(s, y, color=col, lw=1.6, label=f"fit {name}")
         for y, col, name in true_curves:
             ax.plot(s, y, color=col, lw=1, ls="--", label=f"true {name}")
+        _value_axis(ax, problem)
         if unc is not None:
             lo, hi = ax.get_ylim()
             for y, col, name, sig in fit_curves:
@@ -253,17 +389,45 @@ def tf_figure(problem, tf, true_tf=None, title: str = "", uncertainty=None):
                 ax.fill_between(s, np.clip(y - sg, 0, None), np.minimum(y + sg, hi), color=col,
                                 alpha=0.18, lw=0, label=f"±1σ {name}")
             ax.set_ylim(lo, hi)
-            bad_k = np.nonzero(~unc["identifiable"])[0]
+            bad_k = np.nonzero(unc["unknown"])[0]
             if bad_k.size:
                 ax.plot(sk[bad_k], np.full(bad_k.size, lo), "x", color="crimson", ms=7, mew=1.6,
-                        clip_on=False, label="not identifiable: knots " + _ranges(bad_k))
-        ax.set_xlabel("s")
+                        clip_on=False, label="not identifiable: " + _knots(bad_k))
+            zero = unc["zero_emission"].all(axis=1) if which == "q" else unc["zero_absorption"]
+            zero_k = np.nonzero(zero & ~unc["unknown"])[0]
+            if zero_k.size:
+                ax.plot(sk[zero_k], np.full(zero_k.size, lo), "o", mfc="none", color="0.3", ms=6,
+                        clip_on=False, label="indistinguishable from 0: " + _knots(zero_k))
+            # σ per knot on its own log axis: visible whatever the band's width
+            for _, col, name, sig in fit_curves:
+                fin = np.isfinite(sig) & (sig > 0)
+                sx.semilogy(sk[fin], sig[fin], ".-", color=col, lw=1, ms=4, label=f"σ {name}")
+                if (~np.isfinite(sig)).any():
+                    sx.plot(sk[~np.isfinite(sig)], np.full((~np.isfinite(sig)).sum(),
+                            np.nanmax(np.where(fin, sig, np.nan)) if fin.any() else 1.0),
+                            "^", color=col, ms=6, label=f"σ {name} unbounded")
+            zl = unc.get("zero_level")
+            if isinstance(zl, dict) and zl.get("q" if which == "q" else "kappa"):
+                sx.axhline(float(zl["q" if which == "q" else "kappa"]), color="0.4", ls=":", lw=1,
+                           label="zero level")
+            sx.set_ylabel("one-sigma σ per knot", fontsize=8)
+            sx.set_xlabel("s")
+            sx.set_xlim(0, 1)
+            sx.tick_params(labelsize=7)
+            sx.legend(fontsize=6, loc="best", ncol=2)
+        else:
+            ax.set_xlabel("s")
         ax.set_xlim(0, 1)
         ax.legend(fontsize=7, loc="upper left", ncol=2 if unc is not None else 1)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def _knots(ks) -> str:
+    """``"knot 3"`` / ``"knots 1–3, 7"``."""
+    return ("knot " if len(ks) == 1 else "knots ") + _ranges(ks)
 
 
 def _ranges(ks) -> str:
@@ -280,8 +444,8 @@ def _ranges(ks) -> str:
 
 
 def plot_loss(path, history, title: str = "") -> None:
-    """Loss (log scale, black) and held-out PSNR (dB, blue, right axis) against solver
-    time (``seconds`` of each history entry: cumulative solver seconds, compilation
+    """Loss (log scale, black) and, when the run traced held-out views, their PSNR (dB,
+    blue, right axis) against solver time (``seconds`` of each history entry: cumulative solver seconds, compilation
     excluded, see :mod:`fit.driver`), with the iteration count on the top axis."""
     plt = _plt()
     t = np.asarray([h["seconds"] for h in history], dtype=float)
@@ -428,8 +592,11 @@ def write_report(run_dir, result, *, images: bool = True, extra: dict | None = N
     title = f"{result.solver}: {result.iterations} iterations, status {result.status}"
     if m.get("tf_error"):
         title += f", TF error κ {m['tf_error']['kappa']:.2e}, q {m['tf_error']['q']:.2e}"
-    plot_tf(d / "fit_tf.png", p, result.tf, p.true_tf, title,
-            uncertainty=getattr(result, "uncertainty", None))
+    if unc is not None:  # the posterior's σ (inf kept) with the knot classes of evaluate()
+        unc = dict(unc, **{k: m["uncertainty"][k] for k in ("unknown", "zero_absorption",
+                                                            "zero_emission", "zero_level")
+                           if k in m["uncertainty"]})
+    plot_tf(d / "fit_tf.png", p, result.tf, p.true_tf, title, uncertainty=unc)
     if result.history:
         plot_loss(d / "fit_loss.png", result.history, title)
     if images:
@@ -440,7 +607,8 @@ def write_report(run_dir, result, *, images: bool = True, extra: dict | None = N
             pv = m["per_view"][kind]
             for i in range(len(im)):
                 label = "training" if kind == "train" else "held-out"
-                view_png(tg[i], im[i], f"{label} view {i}: PSNR {_fmt_db(pv[i]['psnr'])}",
+                view_png(tg[i], im[i], f"{label} view {i}: PSNR {fmt_psnr(pv[i]['psnr'])}, "
+                                       f"SSIM {fmt_ssim(pv[i]['ssim'])}",
                          d / "views" / f"{kind}_{i:03d}.png")
         for i, im in enumerate(result.images["train"]):
             write_exr(d / "fitted" / f"view_{i:03d}.exr", im)
@@ -450,10 +618,3 @@ def write_report(run_dir, result, *, images: bool = True, extra: dict | None = N
     write_html(d)
     return m
 
-
-def _fmt_db(x) -> str:
-    if x is None:
-        return "—"
-    if x == "inf":
-        return "∞ dB"
-    return f"{x:.2f} dB"
