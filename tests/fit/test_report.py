@@ -1,5 +1,12 @@
 """The run folder's pictures and ``report.html``, looked at as a scientist would.
 
+The verdict is checked against independent numbers: the zero level of "indistinguishable
+from 0" by rendering the tiny scene with a knot moved by that level (no pixel may move by
+more than σ), the band calibration by counting the truth's σ-distances by hand, and the
+page's sentences on three run shapes — a synthetic inverse crime that stalls with λ at its
+floor (the main job's shape, at 24² px), a ``--targets`` run and a run of one training
+view without held-out views.
+
 Method: the pictures are checked through the matplotlib figures that make them (panel
 titles, colour bars and their labels, the ±1σ bands as filled areas) and the PNG sizes;
 the page is made by a real (tiny, 3-iteration) ``dvr fit`` run, refreshed by
@@ -19,9 +26,12 @@ import pytest
 from browser import chromium, inspect, problems
 
 from dvr.cli import main as dvr_main
+from dvr import TransferFunction
 from fit import cli as fit_cli
-from fit.html_report import repeat_command, write_html
-from fit.report import tf_figure, view_figure, view_png
+from fit.evidence import LAM_RANGE
+from fit.html_report import STATUS_MEANING, repeat_command, target_source, verdict, write_html
+from fit.report import (box_diagonal, calibration, fmt_psnr, fmt_ssim, knot_classes, tf_figure,
+                        view_figure, view_png, zero_levels)
 
 from conftest import R
 
@@ -105,8 +115,8 @@ def test_fit_writes_a_report_that_opens_in_a_browser(tmp_path, cli_args, scene_f
     html = page.read_text()
     assert html != first and "--resume" in html
     assert len(m["trace"]) == 2 and json.loads((out / "metrics.json").read_text())["iterations"] == 3
-    # self-contained: nothing refers to another file or host
-    assert not re.search(r"""(src|href)=["'](?!data:|#)""", html)
+    # self-contained: nothing refers to another file or host but the run folder's own files
+    assert not re.search(r"""(src|href)=["'](?!data:|#|transfer\.toml"|metrics\.json")""", html)
     assert html.count('src="data:image/png;base64,') == 2 + 6
     assert len(html) < 2_000_000
     with chromium() as browser:
@@ -155,3 +165,201 @@ def test_dvr_report_rebuilds_an_old_run_folder(tmp_path, capsys):
     (old / "metrics.json").write_text("{not json")
     with pytest.raises(ValueError, match="valid JSON"):
         write_html(old)
+
+
+def test_psnr_and_ssim_have_one_format():
+    assert fmt_psnr(29.657) == "29.66 dB" and fmt_psnr("inf") == "∞ dB" and fmt_psnr(None) == "—"
+    assert fmt_ssim(0.951296) == "0.9513" and fmt_ssim(0.95168) == "0.9517"
+    assert fmt_ssim(1 - 3.2e-9) == "1 − 3.2e-09" and fmt_ssim(1.0) == "1.0000"
+
+
+def test_zero_level_moves_no_pixel_by_more_than_the_noise(problem):
+    """The docstring's bound, checked by rendering: one knot's κ (or q) raised by its
+    zero level moves no pixel by more than σ (RGB over the peak, alpha absolute); ten
+    times the level on every knot does move some pixel by more than σ (not vacuous)."""
+    sigma, tf = 1e-3, problem.true_tf
+    D = box_diagonal(problem.volume)
+    assert D == pytest.approx(np.linalg.norm(np.array(problem.volume.data.shape[::-1])
+                                             * np.array(problem.volume.spacing)))
+    lev = zero_levels(sigma, problem.peak, D)
+    assert lev == {"kappa": pytest.approx(sigma / D), "q": pytest.approx(sigma * problem.peak / D)}
+    base = problem.render_views(tf, problem.cameras).astype(np.float64)
+
+    def moved(dk, dq):
+        im = problem.render_views(TransferFunction(tf.emission + dq, tf.absorption + dk), problem.cameras).astype(np.float64)
+        d = np.abs(im - base)
+        return max(float(d[..., :3].max()) / problem.peak, float(d[..., 3].max()))
+
+    R = tf.knots
+    for k in (1, 4, 6):
+        one = np.zeros(R)
+        one[k] = 1.0
+        assert moved(lev["kappa"] * one, 0 * one[:, None]) <= sigma
+        assert moved(0 * one, lev["q"] * np.tile(one[:, None], 3)) <= sigma
+    assert moved(np.full(R, 10 * lev["kappa"]), np.zeros((R, 3))) > sigma
+
+
+def test_knot_classes_and_calibration():
+    lev = {"kappa": 1e-3, "q": 2e-3}
+    theta = np.array([[0, 0, 0, 1e-12],          # air: ≈ 0, σ tiny
+                      [0.5, 0.5, 0.5, 0.2],      # well determined
+                      [0.5, 0.5, 0.5, 0.2],      # κ's σ exceeds it: unknown
+                      [1e-4, 1e-4, 1e-4, 0.3]])  # q ≈ 0 with a σ above the level: unknown
+    unc = {"emission": np.array([[2e-9] * 3, [0.01] * 3, [0.01] * 3, [5e-3] * 3]),
+           "absorption": np.array([2e-9, 0.01, 0.5, 0.01])}
+    kc = knot_classes(theta, unc, lev)
+    assert kc["zero_absorption"].tolist() == [True, False, False, False]
+    assert kc["zero_emission"].all(axis=1).tolist() == [True, False, False, False]
+    assert kc["unknown"].tolist() == [False, False, True, True]
+    unc["absorption"][0] = np.inf  # unbounded: never "≈ 0"
+    assert knot_classes(theta, unc, lev)["unknown"][0]
+    c = calibration([0.2, 0.9, 1.5, 2.5])
+    assert (c["within_1sigma"], c["within_2sigma"], c["values"]) == (0.5, 0.75, 4)
+    assert calibration([]) is None
+
+
+def _tiny_metrics(**kw):
+    m = {"solver": "lm", "status": "stalled", "message": "", "train": {"psnr": 100.0, "ssim": 1.0, "views": 4},
+         "heldout": None, "options": {"patience": 10, "stall_rtol": 1e-3}, "problem": {"knots": 8, "smoothness": "auto"},
+         "value_range": [0.0, 4095.0], "evidence": {"lam": LAM_RANGE[0]}, "scene": "s.toml", "targets": None,
+         "cli_options": {"target_renderer": "dvr", "target_noise": 0.0},
+         "tf_error": {"kappa": 1e-3, "q": 2e-3, "worst_knot": {"kappa": 0.013, "kappa_knot": 2, "q": 0.004,
+                                                               "q_knot": 5, "knots_counted": 6}}}
+    m.update(kw)
+    return m
+
+
+def test_verdict_in_sentences():
+    lines = verdict(_tiny_metrics())
+    assert lines[0].startswith("Synthetic inverse crime") and "ended stalled (the normal end)" in lines[0]
+    assert "no held-out views" in lines[0] and "λ at a limit" in lines[0]
+    assert any("AT THE FLOOR" in x for x in lines) and any("not checked" in x for x in lines[1:]) is False
+    assert "Worst identifiable knot: κ at knot 2 (s = 0.286, raw value 1170) is off by 1.3 % of the truth's RMS" in lines[-1]
+    # every status has a non-empty meaning; a λ inside its range and a fixed one are not flagged
+    for st in STATUS_MEANING:
+        assert len(verdict(_tiny_metrics(status=st))[2]) > len(f"Ended {st}: ") + 20
+    assert "λ at a limit" not in verdict(_tiny_metrics(evidence={"lam": 1e-4}))[0]
+    assert "fixed by --smoothness" in verdict(_tiny_metrics(problem={"knots": 8, "smoothness": 1e-3},
+                                                            evidence={"lam": 1e-3}))[3]
+    assert target_source(_tiny_metrics(cli_options={"target_renderer": "reference"}))[0] == "reference"
+    kind, text = target_source(_tiny_metrics(targets="shots", tf_error=None))
+    assert kind == "user targets" and "shots" in text
+    assert target_source({"solver": "lm"})[0] == "unknown"
+    assert "noise σ = 0.01" in target_source(_tiny_metrics(cli_options={"target_renderer": "dvr",
+                                                                         "target_noise": 0.01}))[1]
+
+
+def test_tf_figure_has_sigma_panels_and_a_raw_value_axis(problem):
+    import dataclasses
+    import types
+
+    vol = dataclasses.replace(problem.volume, value_range=(0.0, 4095.0))
+    prob = types.SimpleNamespace(knots=R, hist_edges=problem.hist_edges, hist_counts=problem.hist_counts,
+                                 observed=problem.observed, free=problem.free, volume=vol)
+    sig = np.full(R, 1e-6)
+    unc = {"absorption": sig, "emission": np.tile(sig[:, None], 3), "identifiable": np.ones(R, bool),
+           "zero_level": {"kappa": 1e-5, "q": 1e-5}}
+    fig = tf_figure(prob, problem.true_tf, uncertainty=unc)
+    fig.canvas.draw()
+    sig_axes = [ax for ax in fig.axes if ax.get_ylabel().startswith("one-sigma")]
+    assert len(sig_axes) == 2 and all(ax.get_yscale() == "log" for ax in sig_axes)
+    ys = np.concatenate([ln.get_ydata() for ln in sig_axes[1].get_lines()])
+    assert np.allclose(ys[ys != 1e-5], 1e-6)  # σ κ per knot, and the zero level line
+    tops = [c for ax in fig.axes for c in ax.child_axes if "raw data value" in c.get_xlabel()]
+    assert len(tops) == 2 and tops[0].get_xlim() == pytest.approx((0.0, 4095.0))
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Three real run folders of the tiny scene: ``synthetic`` (an inverse crime run to its
+    stall: λ at its floor, as in the main job), ``targets`` (``--targets`` of the synthetic
+    run's target EXRs) and ``single`` (one Fibonacci view, no held-out views)."""
+    import argparse
+
+    from conftest import write_scene
+
+    tmp = tmp_path_factory.mktemp("runs")
+    scene = write_scene(tmp)
+
+    def run(name, *flags):
+        p = argparse.ArgumentParser()
+        fit_cli.add_arguments(p)
+        argv = [str(scene), "--out", str(tmp / name), "--knots", str(R), "--no-progress", *flags]
+        assert fit_cli.run(p.parse_args(argv)) == 0
+        return tmp / name
+
+    out = {"synthetic": run("synthetic", "--heldout", "1", "--max-steps", "80")}
+    out["targets"] = run("targets", "--targets", str(out["synthetic"] / "targets"), "--max-steps", "3")
+    out["single"] = run("single", "--views", "fibonacci", "--n-views", "1", "--heldout", "0",
+                        "--max-steps", "3")
+    return out
+
+
+def _page(browser, run):
+    r = inspect(browser, (run / "report.html").as_uri())
+    assert not problems(r), problems(r)
+    p = r["page"]
+    r["verdict"] = p.inner_text("#verdict p.verdict")
+    r["links"] = p.evaluate("() => Array.from(document.querySelectorAll('#verdict a')).map(a => a.href)")
+    r["pre"] = p.inner_text("#verdict pre")
+    r["row"] = lambda label: p.evaluate(
+        "l => { const r = Array.from(document.querySelectorAll('table.headline tr'))"
+        ".find(r => r.cells[0].textContent === l); return r ? [r.cells[1].textContent, r.cells[2].textContent] : null }",
+        label)
+    return r
+
+
+def test_report_verdict_in_a_browser(runs):
+    from pathlib import Path
+
+    ms = {k: json.loads((d / "metrics.json").read_text()) for k, d in runs.items()}
+    m = ms["synthetic"]
+    assert m["status"] == "stalled" and m["evidence"]["lam"] == pytest.approx(LAM_RANGE[0])
+    with chromium() as browser:
+        # the synthetic inverse crime
+        r = _page(browser, runs["synthetic"])
+        v = r["verdict"]
+        assert v.startswith("Synthetic inverse crime") and "ended stalled (the normal end)" in v
+        assert "λ at a limit of its range" in v
+        c = m["calibration"]
+        assert f"bands cover the truth at {100 * c['within_1sigma']:.0f} % of knot values" in v
+        assert "AT THE FLOOR" in r["text"] and "normal end of a float32 fit" in r["text"]
+        status = r["row"]("status")
+        assert status[0] == "stalled" and len(status[1]) > 40
+        w = m["tf_error"]["worst_knot"]
+        assert f"κ at knot {w['kappa_knot']} (s = {w['kappa_knot'] / (R - 1):.3f}" in r["text"]
+        assert '"knots_counted"' not in r["row"]("TF error κ / q")[1]  # a sentence, not JSON
+        # κ ≈ 0 at the air knot 0: indistinguishable from 0, not "not identifiable"
+        zero = r["row"]("indistinguishable from 0")
+        assert zero[0].startswith("κ: 0") and m["uncertainty"]["zero_absorption"][0]
+        assert "0" not in r["row"]("not identifiable")[0].split(",")
+        # links to the run's files, and the next command
+        assert sorted(Path(u.removeprefix("file://")).name for u in r["links"]) == ["metrics.json", "transfer.toml"]
+        assert all(Path(u.removeprefix("file://")).is_file() for u in r["links"])
+        assert r["pre"].startswith("dvr render ") and f"--transfer {runs['synthetic']}/transfer.toml" in r["pre"]
+        # one SSIM format everywhere, λ not α
+        p = r["page"]
+        shown = [p.evaluate("() => Array.from(document.querySelectorAll('table.headline tr'))"
+                            ".filter(r => r.cells[0].textContent.includes('SSIM'))"
+                            ".map(r => r.cells[1].textContent.split(' / ')[1])"),
+                 p.evaluate("() => { const t = document.querySelector('table.views');"
+                            " const c = Array.from(t.querySelectorAll('th')).findIndex(h => h.textContent.startsWith('SSIM'));"
+                            " return Array.from(t.querySelectorAll('tbody tr')).map(r => r.cells[c].textContent) }")]
+        assert shown[0] == [fmt_ssim(m["train"]["ssim"]), fmt_ssim(m["heldout"]["ssim"])]
+        assert shown[1] == [fmt_ssim(v["ssim"]) for k in ("train", "heldout") for v in m["per_view"][k]]
+        assert "α" not in r["text"].split("metrics.json")[0]
+        assert "held-out PSNR" in r["text"]
+        r["page"].close()
+        # --targets: no truth
+        r = _page(browser, runs["targets"])
+        assert r["verdict"].startswith("User targets (no known truth)") and "TF error" not in r["verdict"]
+        assert "±1σ bands not checked: no known truth" in r["text"]
+        assert "2 training views" in r["text"] and "2 held-out views" in r["text"]
+        r["page"].close()
+        # one training view, no held-out views
+        r = _page(browser, runs["single"])
+        assert "no held-out views" in r["verdict"]
+        assert "held-out PSNR" not in r["text"] and "1 training view;" in r["text"]
+        assert "1 training views" not in r["text"]
+        assert "Loss (log scale) against solver time (no held-out views)" in r["text"]
+        r["page"].close()
