@@ -53,3 +53,9 @@ __all__ = [
     "over_premultiplied", "render", "render_rays", "render_rays_autodiff", "set_backend",
     *sorted(_LAZY),
 ]
+
+
+def __dir__():
+    """The module's names, the lazy ones of ``__all__`` included (``dir(dvr)`` lists the
+    whole public API before any of it is imported)."""
+    return sorted(set(globals()) | set(__all__))

@@ -44,3 +44,9 @@ def __getattr__(name):
         mod = importlib.import_module(_EXPORTS[name])
         return getattr(mod, name)
     raise AttributeError(f"module 'fit' has no attribute {name!r}")
+
+
+def __dir__():
+    """The package's names, the lazy ones of ``__all__`` included (``dir(fit)`` lists the
+    public API before any module is imported)."""
+    return sorted(set(globals()) | set(__all__))

@@ -118,3 +118,19 @@ def test_python_examples_run(page, tmp_path):
                            text=True, env=env, timeout=300)
         assert r.returncode == 0, (f"{page}, python block {i + 1} failed:\n{code}\n"
                                    f"--- output ---\n{(r.stdout + r.stderr)[-3000:]}")
+
+
+def test_dir_lists_every_public_name():
+    """``dir(dvr)`` / ``dir(fit)`` list the lazy names too, and every ``dvr.NAME`` that
+    the API page says is re-exported is public (in ``__all__``) and resolves."""
+    import dvr
+    import fit
+
+    for mod in (dvr, fit):
+        assert set(mod.__all__) <= set(dir(mod)), sorted(set(mod.__all__) - set(dir(mod)))
+    lazy = set(dvr.__all__) - set(vars(dvr))
+    assert lazy, "dvr has no lazy names left to test"
+    block = PYTHON_BLOCK.findall((DOCS / "api.md").read_text(encoding="utf-8"))[0]
+    named = set(re.findall(r"\bdvr\.(\w+)", block)) - {"_llvm"}
+    assert named and named <= set(dvr.__all__), sorted(named - set(dvr.__all__))
+    assert all(getattr(dvr, n) is not None for n in named)
