@@ -7,6 +7,12 @@ site_description: >-
 docs_dir: docs
 site_dir: site
 strict: true
+# page.html, not page/: the built site opens from disk (file://) as well as from a server
+use_directory_urls: false
+
+# the version from pyproject.toml (footer, extra.version) and figures linked to themselves
+hooks:
+  - docs/hooks/site.py
 
 theme:
   name: material
@@ -50,6 +56,7 @@ nav:
 # The script and the generated includes live in docs/ but are not pages.
 exclude_docs: |
   figures/
+  hooks/
   generated/
   __pycache__/
 
@@ -81,6 +88,7 @@ markdown_extensions:
 # where from): no CDN, so the typeset equations work offline
 extra_css:
   - assets/katex/katex.min.css
+  - assets/stylesheets/dvr.css
 extra_javascript:
   - assets/katex/katex.min.js
   - assets/katex/contrib/auto-render.min.js

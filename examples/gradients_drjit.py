@@ -39,7 +39,8 @@ g_k, g_grid = k.grad.numpy(), grid.grad.numpy()
 print(f"loss {L[0]:.4e}; |dL/dkappa| = {np.linalg.norm(g_k):.3e}, "
       f"|dL/dvoxels| = {np.linalg.norm(g_grid):.3e}")
 
-# check the largest κ entry against a central difference (float32: a few 1e-3 relative)
+# check the κ entry with the largest gradient against a central difference (float32: a few
+# 1e-3 relative)
 j = int(np.argmax(np.abs(g_k)))
 h = 1e-2 * max(float(tf.absorption[j]), 1e-2 * float(tf.absorption.max()))
 with dr.suspend_grad():
