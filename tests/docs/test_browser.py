@@ -46,7 +46,7 @@ def browser():
 
 
 def _url(site: str, stem: str) -> str:
-    return site if stem == "index" else f"{site}{stem}/"
+    return f"{site}{stem}.html"
 
 
 def test_every_page_loads_cleanly(site, browser):
@@ -91,5 +91,44 @@ def test_search_finds_transfer_function(site, browser):
         assert hits, "no search result for 'transfer function'"
         assert any("transfer function" in h.lower() for h in hits), hits[:5]
         assert not problems(r), problems(r)
+    finally:
+        page.close()
+
+
+def test_code_wraps_and_figures_open_full_size(site, browser):
+    """At a laptop's width no code line is clipped (long lines wrap: ``docs/assets/
+    stylesheets/dvr.css``) and every figure is a link to itself (``docs/hooks/site.py``)."""
+    clipped, unlinked = [], []
+    for stem in ("tutorial_fit", "index", "install", "gallery"):
+        r = inspect(browser, _url(site, stem))
+        page = r["page"]
+        page.set_viewport_size({"width": 1000, "height": 800})
+        clipped += [f"{stem}: {t}" for t in page.evaluate(
+            "() => Array.from(document.querySelectorAll('article pre > code'))"
+            ".filter(c => c.scrollWidth > c.clientWidth + 1).map(c => c.textContent.slice(0, 60))")]
+        unlinked += [f"{stem}: {t}" for t in page.evaluate(
+            "() => Array.from(document.querySelectorAll('article img'))"
+            ".filter(i => !(i.parentElement.tagName === 'A' && i.parentElement.href === i.src))"
+            ".map(i => i.getAttribute('src'))")]
+        page.close()
+    assert not clipped, "code lines clipped at 1000 px:\n" + "\n".join(clipped)
+    assert not unlinked, "figures that do not open full size:\n" + "\n".join(unlinked)
+
+
+def test_the_site_opens_from_disk(tmp_path_factory, browser):
+    """``site/index.html`` opened as a file: a click on a navigation link shows a page, not
+    a folder listing."""
+    out = tmp_path_factory.mktemp("disk_site")
+    env = dict(os.environ, NO_MKDOCS_2_WARNING="1")
+    r = subprocess.run([sys.executable, "-m", "mkdocs", "build", "-f", str(ROOT / "mkdocs.yml"),
+                        "-d", str(out)], cwd=ROOT, capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, (r.stdout + r.stderr)[-4000:]
+    page = browser.new_page()
+    try:
+        page.goto((out / "index.html").as_uri(), wait_until="load")
+        page.click("a.md-nav__link[href$='tutorial_fit.html']")
+        page.wait_for_load_state("load")
+        assert page.url.endswith("tutorial_fit.html"), page.url
+        assert "Tutorial: fit a transfer function" in page.inner_text("article h1")
     finally:
         page.close()

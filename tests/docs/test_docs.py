@@ -100,11 +100,27 @@ def test_mkdocs_build_strict(tmp_path):
     assert r.returncode == 0, f"mkdocs build --strict failed (status {r.returncode}):\n{log[-6000:]}"
     site = tmp_path / "site"
     for page in PAGES:
-        out = site / ("index.html" if page.stem == "index" else f"{page.stem}/index.html")
+        out = site / f"{page.stem}.html"
         assert out.is_file(), f"{page.name} was not built ({out} missing)"
-    api = (site / "api" / "index.html").read_text(encoding="utf-8")
+    api = (site / "api.html").read_text(encoding="utf-8")
     for name in MKDOCSTRINGS.findall((DOCS / "api.md").read_text(encoding="utf-8")):
-        assert f'id="{name}"' in api, f"::: {name} rendered no section in api/index.html"
+        assert f'id="{name}"' in api, f"::: {name} rendered no section in api.html"
+    # opened from disk, every link lands on a page, not on a directory listing
+    for page in PAGES:
+        html = (site / f"{page.stem}.html").read_text(encoding="utf-8")
+        for href in re.findall(r'<a\b[^>]*\bhref="([^"#]+)(?:#[^"]*)?"', html):
+            if re.match(r"^[a-z]+:", href):
+                continue
+            assert not href.endswith("/"), f"{page.stem}.html links to the folder {href!r}"
+            assert (site / page.stem).parent.joinpath(href).resolve().exists(), f"{page.stem}.html: {href}"
+    # the version of pyproject.toml is on every page (the footer)
+    import tomllib
+
+    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    assert f"dvr {version}" in (site / "index.html").read_text(encoding="utf-8")
+    # no raw Sphinx roles left on the API page
+    roles = re.findall(r":(?:func|class|mod|data|meth|attr|obj|exc):(?:`|<code>)", api)
+    assert not roles, f"api.html shows {len(roles)} raw Sphinx roles (run scripts/docstring_roles.py)"
 
 
 @pytest.mark.parametrize("page", RUNNABLE)
