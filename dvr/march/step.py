@@ -150,7 +150,9 @@ def scatter_hat(m, target, g4, k, f, active):
 # ---------------------------------------------------------------------------------------
 def ea_step(m, kappa, delta) -> SimpleNamespace:
     """The step's weights: ``w = δ·φ(κδ)``, ``dw = ∂w/∂κ = δ²·φ′(κδ)``, the attenuation
-    ``att = e^{−κδ}`` and the optical depth ``x = κδ``."""
+    ``att = e^{−κδ}`` and the optical depth ``x = κδ``, where ``φ(x) = (1 − e^{−x})/x``
+    (→ 1 as x → 0, evaluated by ``phi_series``), κ is the absorption (per world unit)
+    and δ the step length (world units); all Dr.Jit ``Float`` of one value per lane."""
     x = kappa * delta
     phi, dphi = phi_series(m, x)
     return SimpleNamespace(delta=delta, x=x, w=delta * phi, dw=delta * delta * dphi,
