@@ -48,6 +48,8 @@ nav:
       - Scaling out (Ray, series, sweeps): scaling.md
       - Inverse rendering from Python: inverse_rendering.md
       - Python API: api.md
+      - Troubleshooting: troubleshooting.md
+      - FAQ: faq.md
   - Results:
       - Gallery: gallery.md
       - Benchmarks: benchmarks.md
