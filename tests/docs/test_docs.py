@@ -9,9 +9,12 @@ The cheaper checks below name the offending file directly: every image reference
 ``docs/*.md`` exists (and stays small), every ``::: name`` names a module or object of
 the source tree, and every page is in the navigation. The Python examples of the quick
 pages (:data:`RUNNABLE`) are run as written, each block in a fresh interpreter, in a
-temporary folder that links ``scenes/`` (so their ``out/…`` files land there); the fit
-tutorial's printed lines are checked by ``test_tutorial_fit.py``; the gradcheck and
-crosscheck tutorials were run by hand when written.
+temporary folder that links ``scenes/`` (so their ``out/…`` files land there), and what a
+block prints must be what the ```` ```text ```` block right after it shows (the same
+words, every number to a few units of its last digit: ``tests/test_examples.py``'s
+``same_printout``); the fit tutorial's printed lines are checked by
+``test_tutorial_fit.py``, the gradcheck and crosscheck tutorials' by
+``test_tutorial_checks.py``.
 
 MkDocs comes with the ``test`` extra (``pip install -e ".[test]"``, what the test set-up
 installs), so the build is never skipped.
@@ -35,6 +38,10 @@ IMAGE_MD = re.compile(r"!\[[^\]]*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
 IMAGE_HTML = re.compile(r"<img\b[^>]*\bsrc=[\"']([^\"']+)[\"']", re.I)
 MKDOCSTRINGS = re.compile(r"^:::\s+([A-Za-z_][\w.]*)\s*$", re.M)
 PYTHON_BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
+#: a python block and, when the page shows what it prints, that text block (only blank
+#: lines and prose between them, no other fence)
+PYTHON_AND_OUTPUT = re.compile(r"^```python\n(.*?)^```\n((?:(?!```)[^\n]*\n)*?)(?:```text\n(.*?)^```|(?=```|\Z))",
+                               re.S | re.M)
 
 #: pages whose Python blocks run in seconds
 RUNNABLE = ("index.md", "scenes.md", "tutorial_render.md")
@@ -125,15 +132,24 @@ def test_mkdocs_build_strict(tmp_path):
 
 @pytest.mark.parametrize("page", RUNNABLE)
 def test_python_examples_run(page, tmp_path):
-    blocks = PYTHON_BLOCK.findall((DOCS / page).read_text(encoding="utf-8"))
-    assert blocks, f"{page} has no python blocks"
+    from test_examples import same_printout
+
+    text = (DOCS / page).read_text(encoding="utf-8")
+    blocks = [(m.group(1), m.group(3)) for m in PYTHON_AND_OUTPUT.finditer(text)]
+    assert blocks and len(blocks) == len(PYTHON_BLOCK.findall(text)), f"{page}: python blocks not found"
     (tmp_path / "scenes").symlink_to(ROOT / "scenes", target_is_directory=True)
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    for i, code in enumerate(blocks):
+    for i, (code, expected) in enumerate(blocks):
         r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
                            text=True, env=env, timeout=300)
         assert r.returncode == 0, (f"{page}, python block {i + 1} failed:\n{code}\n"
                                    f"--- output ---\n{(r.stdout + r.stderr)[-3000:]}")
+        if expected is not None:
+            problems = same_printout(expected, r.stdout)
+            assert not problems, f"{page}, python block {i + 1} prints otherwise:\n" + "\n".join(problems)
+        else:
+            assert not r.stdout.strip(), (f"{page}, python block {i + 1} prints lines the page does not "
+                                          f"show:\n{r.stdout[-1000:]}")
 
 
 def test_dir_lists_every_public_name():
