@@ -320,6 +320,8 @@ def foreign_md(d: dict) -> str:
 
 
 def main_job_md(d: dict) -> str:
+    from fit.report import fmt_psnr, fmt_ssim  # the report's formats: one PSNR/SSIM everywhere
+
     text = provenance(d, "python bench/main_job.py")
     tr, ho, e = d.get("train") or {}, d.get("heldout") or {}, d.get("tf_error") or {}
     rounds = d.get("rounds") or []
@@ -329,8 +331,8 @@ def main_job_md(d: dict) -> str:
             ("compilation (JAX and Dr.Jit)", f"{fmt(d['compile_seconds'])} s"),
             ("iterations, status", f"{d['iterations']}, {d['status']}"),
             ("rounds of λ (evidence)", f"{len(rounds)}, final λ {fmt(d.get('lam'))}"),
-            ("training PSNR / SSIM", f"{fmt(tr.get('psnr'), 4)} dB / {fmt(tr.get('ssim'), 7)}"),
-            ("held-out PSNR / SSIM", f"{fmt(ho.get('psnr'), 4)} dB / {fmt(ho.get('ssim'), 7)}"),
+            ("training PSNR / SSIM", f"{fmt_psnr(tr.get('psnr'))} / {fmt_ssim(tr.get('ssim'))}"),
+            ("held-out PSNR / SSIM", f"{fmt_psnr(ho.get('psnr'))} / {fmt_ssim(ho.get('ssim'))}"),
             ("TF error κ / q", f"{pct(e.get('kappa'))} / {pct(e.get('q'))}"),
             ("unobserved knots", str(d.get("unobserved_knots"))),
             ("knots not identifiable (σ above the value)", str(d.get("not_identifiable_knots"))),

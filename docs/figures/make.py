@@ -436,7 +436,7 @@ def part_fit(ctx: Context) -> None:
     from dvr.io import load_scene
     from fit.driver import fit
     from fit.problem import FitProblem
-    from fit.report import write_report
+    from fit.report import fmt_psnr, fmt_ssim, write_report
 
     knots, steps = (16, 15) if ctx.quick else (64, 60)
     sc = load_scene(SCENES / "analytic.toml")
@@ -461,8 +461,8 @@ def part_fit(ctx: Context) -> None:
         ("solver", f"{m['solver']}, flat start, {m['iterations']} iterations ({m['status']})"),
         ("renderer calls", ", ".join(f"{k} {v}" for k, v in m["renderer_calls"].items())),
         ("final loss", _fmt(m["final_loss"])),
-        ("training PSNR / SSIM", f"{m['train']['psnr']:.2f} dB / {m['train']['ssim']:.4f}"),
-        ("held-out PSNR / SSIM", f"{m['heldout']['psnr']:.2f} dB / {m['heldout']['ssim']:.4f}"),
+        ("training PSNR / SSIM", f"{fmt_psnr(m['train']['psnr'])} / {fmt_ssim(m['train']['ssim'])}"),
+        ("held-out PSNR / SSIM", f"{fmt_psnr(m['heldout']['psnr'])} / {fmt_ssim(m['heldout']['ssim'])}"),
         ("TF error κ / q (relative L2, sample-weighted)",
          f"{_fmt(tfe.get('kappa'))} / {_fmt(tfe.get('q'))}"),
         ("solve time", f"{m['solve_time_s']:.1f} s (wall {m['wall_time_s']:.1f} s)"),
