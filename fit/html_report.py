@@ -2,7 +2,12 @@
 
 :func:`write_html` reads what ``fit.report.write_report`` left in a run folder —
 ``metrics.json``, ``fit_tf.png``, ``fit_loss.png``, ``views/*.png`` — and writes
-``report.html`` beside them: the headline figures (solver, status, iterations, times,
+``report.html`` beside them: first the verdict (:func:`verdict`: one line, then what was
+fitted to what — :func:`target_source` —, what the status means —
+:data:`STATUS_MEANING` —, whether λ sits at a limit of ``fit.evidence.LAM_RANGE``, how
+well the ±1σ bands cover a known truth, the worst identifiable knot in words; links to
+``transfer.toml`` and ``metrics.json``, the only links of the page, and the ``dvr render``
+command that uses the result), then the headline figures (solver, status, iterations, times,
 training and held-out PSNR/SSIM, TF errors when the truth is known, unobserved and
 non-identifiable knots), the TF plot (with its ±1σ bands when the fit has an
 uncertainty estimate) over the sampled histogram, the loss and held-out-PSNR curves
@@ -12,7 +17,9 @@ bottom the command line and options that made the run, to repeat it, and the who
 ``metrics.json``.
 
 Images are embedded as base64 ``data:`` URIs and the only script is the small inline
-table sorter (``dvr.io.html.SORT_JS``): the file opens offline, anywhere, on its own.
+table sorter (``dvr.io.html.SORT_JS``): the file opens offline, anywhere, on its own (the
+two file links work where the page lies in its run folder). PSNR and SSIM are written by
+``fit.report.fmt_psnr`` / ``fmt_ssim`` here, in the view figures and in the docs' tables.
 Size: each view figure is a lossless 990 × 270 px PNG of about 80–130 KB (+33 % as
 base64), the two plots and the metrics another ~200 KB, so a run of 8 training + 4
 held-out views at 128² makes a page of about 2 MB (the main job, ``scripts/main.sh``:
