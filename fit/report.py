@@ -5,11 +5,15 @@
 - ``transfer.toml`` — the fitted transfer function as a ``[transfer]`` table
   (``TransferFunction.save``; every knot, the fixed unobserved ones included);
 - ``metrics.json`` — see :func:`evaluate` (solver, iterations, renderer calls, times,
-  loss, PSNR/SSIM on training and held-out views, TF errors);
+  loss, PSNR/SSIM on training and held-out views, TF errors, the volume's raw
+  ``value_range``; with an uncertainty estimate the knot classes of :func:`knot_classes`
+  — ``unknown``, ``zero_absorption``, ``zero_emission``, ``zero_level`` — and, with a
+  known truth, the bands' ``calibration``);
 - ``fit_tf.png`` — recovered (and true) q per channel and κ over s, with the histogram
-  of sampled s values behind them, the unobserved ranges shaded and, when the result
-  carries an ``uncertainty`` (one-sigma values per knot), ±1σ bands and the knots that are
-  not identifiable;
+  of sampled s values behind them, the unobserved ranges shaded, the volume's raw values
+  on the top axis and, when the result carries an ``uncertainty`` (one-sigma values per
+  knot), ±1σ bands, a panel of σ per knot under each plot (log scale), the knots that are
+  not identifiable (×) and those indistinguishable from 0 (○);
 - ``fit_loss.png`` — loss and held-out PSNR against solver time (iterations on top);
 - ``views/train_NNN.png``, ``views/heldout_NNN.png`` — one figure per view with titled
   panels: target | fit (one exposure: the target's) | signed error with a colour bar |
