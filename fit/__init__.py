@@ -10,7 +10,8 @@ Modules, one idea each (``docs/fitting.md``):
 - ``runners.py`` — one runner per solver family (optimistix, Adam);
 - ``driver.py`` — :func:`fit`: the loop, checkpoints (``checkpoint.py``), Ctrl-C
   (``dvr.interrupts``), budgets;
-- ``metrics.py``, ``report.py`` — PSNR/SSIM/TF errors and the run folder (written
+- ``metrics.py``, ``formats.py``, ``report.py`` — PSNR/SSIM/TF errors, how PSNR and SSIM are
+  written, and the run folder (written
   through ``dvr.io.rundir``); ``html_report.py`` and ``report_cli.py`` — ``report.html``
   and ``dvr report RUN``;
 - ``distributed.py`` — data-parallel fits on Ray (``--workers N``, ``--ray-address``);

@@ -19,7 +19,7 @@ bottom the command line and options that made the run, to repeat it, and the who
 Images are embedded as base64 ``data:`` URIs and the only script is the small inline
 table sorter (``dvr.io.html.SORT_JS``): the file opens offline, anywhere, on its own (the
 two file links work where the page lies in its run folder). PSNR and SSIM are written by
-``fit.report.fmt_psnr`` / ``fmt_ssim`` here, in the view figures and in the docs' tables.
+``fit.formats.fmt_psnr`` / ``fmt_ssim`` here, in the view figures and in the docs' tables.
 Size: each view figure is a lossless 990 × 270 px PNG of about 80–130 KB (+33 % as
 base64), the two plots and the metrics another ~200 KB, so a run of 8 training + 4
 held-out views at 128² makes a page of about 2 MB (the main job, ``scripts/main.sh``:
@@ -43,7 +43,7 @@ from dvr.errors import bad
 from dvr.io.html import esc, figure, fmt, img, page, section, table, write_page
 
 from .evidence import LAM_RANGE
-from .report import fmt_psnr, fmt_ssim
+from .formats import fmt_psnr, fmt_ssim
 
 __all__ = ["write_html", "load_metrics", "repeat_command", "verdict", "target_source",
            "STATUS_MEANING"]

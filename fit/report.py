@@ -35,6 +35,7 @@ import numpy as np
 from dvr.errors import bad
 from dvr.io import atomic_write_bytes, auto_exposure, save_transfer, tonemap, write_exr
 
+from .formats import fmt_psnr, fmt_ssim
 from .metrics import psnr, ssim
 
 __all__ = ["evaluate", "write_report", "plot_tf", "tf_figure", "plot_loss", "view_figure", "view_png",
@@ -56,30 +57,6 @@ UNCERTAINTY_NOTE = ("one-sigma values of every knot from the Gauss-Newton poster
                     "M the residual count; a knot value whose sigma exceeds it is not "
                     "identifiable, unless value and sigma are both below the zero level "
                     "(fit.report.zero_levels): then it is indistinguishable from 0")
-
-
-def fmt_psnr(x) -> str:
-    """A PSNR for every page and line of a run: ``"29.66 dB"`` (two decimals), ``"∞ dB"``
-    for an exact fit (``inf`` or the JSON string ``"inf"``), ``"—"`` for None."""
-    if x is None:
-        return "—"
-    if x == "inf" or (isinstance(x, float) and math.isinf(x) and x > 0):
-        return "∞ dB"
-    return f"{float(x):.2f} dB"
-
-
-def fmt_ssim(x) -> str:
-    """An SSIM for every page and line of a run: four decimals (``"0.9517"``); within
-    5e-5 of 1, where four decimals would print a bare ``"1.0000"``, the gap to 1 instead
-    (``"1 − 3.2e-09"``); ``"—"`` for None."""
-    if x is None:
-        return "—"
-    x = float(x)
-    if not math.isfinite(x):
-        return "—"
-    if x < 1 and 1 - x < 5e-5:
-        return f"1 − {1 - x:.1e}"
-    return f"{x:.4f}"
 
 
 def box_diagonal(volume) -> float:
