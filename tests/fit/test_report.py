@@ -347,7 +347,8 @@ def test_report_verdict_in_a_browser(runs):
                             " return Array.from(t.querySelectorAll('tbody tr')).map(r => r.cells[c].textContent) }")]
         assert shown[0] == [fmt_ssim(m["train"]["ssim"]), fmt_ssim(m["heldout"]["ssim"])]
         assert shown[1] == [fmt_ssim(v["ssim"]) for k in ("train", "heldout") for v in m["per_view"][k]]
-        assert "α" not in r["text"].split("metrics.json")[0]
+        for sec in ("#verdict", "#summary", "#plots"):  # the prior weight is λ everywhere
+            assert "α" not in p.inner_text(sec) and "λ" in p.inner_text("#verdict"), sec
         assert "held-out PSNR" in r["text"]
         r["page"].close()
         # --targets: no truth
