@@ -38,6 +38,7 @@ _LAZY = {
     "render_mode": "dvr.modes", "MODES": "dvr.modes",
     "preintegrate": "dvr.modes.preintegration",
     "read_screenshot": "dvr.io", "read_paraview_state": "dvr.io", "read_paraview_camera": "dvr.io",
+    "write_paraview_camera": "dvr.io",
     "DrjitRenderer": "dvr.jax", "jax_render_vjp": "dvr.jax", "jax_render_jvp": "dvr.jax",
     "gradcheck": "dvr.verify.gradcheck",
     "render_vtk": "dvr.verify.vtk", "render_matched": "dvr.verify.vtk",
@@ -70,7 +71,7 @@ MOVED_MODULES = {
 
 class _MovedFinder:
     """A ``sys.meta_path`` entry that answers an import of a moved module
-    (:data:`MOVED_MODULES`) with an error naming where it went, and nothing else."""
+    (`MOVED_MODULES`) with an error naming where it went, and nothing else."""
 
     @staticmethod
     def find_spec(fullname, path=None, target=None):

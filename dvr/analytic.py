@@ -4,7 +4,7 @@ Fields are evaluated at the voxel centres in normalized coordinates
 ``u = 2·(i + ½)/n − 1 ∈ (−1, 1)`` per axis (independent of the spacing):
 
 - ``gaussian_blobs``: ``v(u) = Σ_j a_j · exp(−|u − c_j|² / (2 σ_j²))`` over rows
-  ``[cx, cy, cz, σ, a]`` (default :data:`DEFAULT_BLOBS`, a head-like phantom: a large
+  ``[cx, cy, cz, σ, a]`` (default `DEFAULT_BLOBS`, a head-like phantom: a large
   soft blob with three small dense ones);
 - ``sphere``: ``v(u) = ½ · (1 − tanh((|u| − radius) / softness))``, a ball with a smooth
   edge (v ≈ 1 inside, ≈ 0 outside).
@@ -14,11 +14,11 @@ A time series (one volume per step, fitted with one TF: ``fit.problem``):
 - ``blob_series``: ``steps`` volumes of moving, growing Gaussian blobs. At time
   ``t = j/(steps − 1)`` (t = 0 for a single step) row ``[cx, cy, cz, vx, vy, vz, σ, g, a]``
   is the blob ``a · exp(−|u − c − t·v|² / (2 (σ·(1 + g·t))²))`` (default
-  :data:`DEFAULT_SERIES`: a fixed soft blob and three dense ones that drift and swell):
-  :func:`blob_series`.
+  `DEFAULT_SERIES`: a fixed soft blob and three dense ones that drift and swell):
+  [`blob_series`][dvr.analytic.blob_series].
 
-:func:`blob_volume` is a single Gaussian blob with s = v; :func:`blob_transfer` and
-:func:`sharp_transfer` are a smooth and a sharp TF for it; :func:`ortho_view` frames a
+[`blob_volume`][dvr.analytic.blob_volume] is a single Gaussian blob with s = v; [`blob_transfer`][dvr.analytic.blob_transfer] and
+[`sharp_transfer`][dvr.analytic.sharp_transfer] are a smooth and a sharp TF for it; [`ortho_view`][dvr.analytic.ortho_view] frames a
 volume orthographically.
 """
 
@@ -123,7 +123,7 @@ def blob_transfer(knots: int = 17, kappa: float = 0.25) -> TransferFunction:
 
 def sharp_transfer(knots: int = 64) -> TransferFunction:
     """A sharp TF: two one-knot-wide peaks of κ (1 at s = 32/63, 0.5 at s = 50/63 for
-    64 knots), colour as :func:`blob_transfer`, q = colour·κ."""
+    64 knots), colour as [`blob_transfer`][dvr.analytic.blob_transfer], q = colour·κ."""
     s = np.linspace(0.0, 1.0, check_knots("sharp_transfer", "knots", knots))
     k = np.zeros(knots)
     k[round(32 / 63 * (knots - 1))] = 1.0
@@ -146,7 +146,7 @@ def ortho_view(volume: Volume, azimuth: float = -70.0, elevation: float = 10.0,
 def blob_series(steps: int = 4, shape_xyz=(32, 32, 32), blobs=None) -> list[np.ndarray]:
     """``steps`` float32 fields ``(nz, ny, nx)`` of moving, growing Gaussian blobs (module
     docstring; ``blobs``: rows ``[cx, cy, cz, vx, vy, vz, σ, growth, amplitude]``, default
-    :data:`DEFAULT_SERIES`), step j at time ``t = j/(steps − 1)``."""
+    `DEFAULT_SERIES`), step j at time ``t = j/(steps − 1)``."""
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise bad("blob_series", "steps", steps, "an integer number of time steps >= 1")
     rows = np.asarray(DEFAULT_SERIES if blobs is None else blobs, dtype=np.float64)
@@ -168,7 +168,7 @@ def blob_series(steps: int = 4, shape_xyz=(32, 32, 32), blobs=None) -> list[np.n
 
 
 def analytic_series(kind: str, shape_xyz, *, steps: int = 4, blobs=None) -> list[np.ndarray]:
-    """The analytic series of the module docstring (:data:`ANALYTIC_SERIES`) as a list of
+    """The analytic series of the module docstring (`ANALYTIC_SERIES`) as a list of
     float32 ``(nz, ny, nx)`` fields, one per time step."""
     if kind not in ANALYTIC_SERIES:
         raise bad("analytic_series", "kind", kind, f"one of {sorted(ANALYTIC_SERIES)}")

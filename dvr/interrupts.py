@@ -3,21 +3,21 @@
 One handler per process (main thread only) with a *mode* that the code switches as a
 command goes on, and a count of the presses:
 
-- ``"raise"`` (:func:`sigint_policy`, what ``dvr`` runs every command under): every press
+- ``"raise"`` ([`sigint_policy`][dvr.interrupts.sigint_policy], what ``dvr`` runs every command under): every press
   raises ``KeyboardInterrupt``, as Python's own handler does, and is counted, so that an
   interrupt that a library wrapped in another exception (Dr.Jit wraps it in a
   ``RuntimeError``, JAX's ``pure_callback`` in an ``XlaRuntimeError`` whose text may no
-  longer say ``KeyboardInterrupt``) is still recognised (:func:`is_interrupt`, and
-  :attr:`Sigint.presses`).
-- ``"flag"`` (:func:`sigint_to_flag`, the fit loop): the first press sets
+  longer say ``KeyboardInterrupt``) is still recognised ([`is_interrupt`][dvr.interrupts.is_interrupt], and
+  `Sigint.presses`).
+- ``"flag"`` ([`sigint_to_flag`][dvr.interrupts.sigint_to_flag], the fit loop): the first press sets
   ``flag['stop']`` (the loop stops after the current iteration); the second and later ones
   set ``flag['abort']`` and raise ``KeyboardInterrupt`` at once. The driver treats *any*
   exception once ``flag['abort']`` is set as that interrupt, however it was wrapped.
-- ``"defer"`` (:func:`sigint_deferred`, writing a result): presses are counted and
+- ``"defer"`` ([`sigint_deferred`][dvr.interrupts.sigint_deferred], writing a result): presses are counted and
   announced, nothing is raised, so a result is never half-written; the caller exits
   with status 130 afterwards.
 
-When a :func:`sigint_to_flag` block ends inside a :func:`sigint_policy` block, the mode
+When a [`sigint_to_flag`][dvr.interrupts.sigint_to_flag] block ends inside a [`sigint_policy`][dvr.interrupts.sigint_policy] block, the mode
 becomes ``"defer"`` (not ``"raise"``): from then on a result exists, and the code that
 saves and writes it may not be interrupted.
 
@@ -25,7 +25,7 @@ SIGTERM (what ``timeout``, ``docker stop`` and SLURM send) and SIGHUP (the termi
 away) take the same handler: the same path as Ctrl-C, except that in ``"flag"`` mode they
 stop at once (as a second Ctrl-C: the sender may follow with SIGKILL after a few seconds,
 so the fit does not finish its iteration first) — the best result is written either way.
-The exit status is then 128 + the signal's number (:attr:`Sigint.status`: 143 for
+The exit status is then 128 + the signal's number ([`Sigint.status`][dvr.interrupts.Sigint.status]: 143 for
 SIGTERM, 129 for SIGHUP, 130 for Ctrl-C), as a shell reports a process killed by it.
 """
 
@@ -132,7 +132,7 @@ def _mode(mode: str, flag: dict | None = None, after: str | None = None):
 
 def sigint_policy():
     """Context manager for a whole command: Ctrl-C raises ``KeyboardInterrupt`` (and is
-    counted, :class:`Sigint`); yields the handler (None outside the main thread)."""
+    counted, [`Sigint`][dvr.interrupts.Sigint]); yields the handler (None outside the main thread)."""
     return _mode("raise")
 
 
@@ -145,7 +145,7 @@ def sigint_deferred():
 def sigint_to_flag(flag: dict):
     """Context manager for the fit loop: the first Ctrl-C sets ``flag['stop']`` (stop
     after the iteration); a second one sets ``flag['abort']`` and raises
-    ``KeyboardInterrupt`` at once. Inside :func:`sigint_policy` the mode is ``"defer"``
+    ``KeyboardInterrupt`` at once. Inside [`sigint_policy`][dvr.interrupts.sigint_policy] the mode is ``"defer"``
     after the block (module docstring); alone, the previous handler is restored."""
     flag.setdefault("stop", False)
     flag.setdefault("abort", False)
@@ -156,7 +156,7 @@ def is_interrupt(e: BaseException) -> bool:
     """A KeyboardInterrupt, or an exception that one caused (Dr.Jit and JAX wrap it):
     found in the ``__cause__``/``__context__`` chain by type or by its name in the text.
     A wrapper may drop both (JAX's callback errors can): the fit loop therefore also
-    treats any exception after ``flag['abort']`` as the interrupt (:func:`sigint_to_flag`)."""
+    treats any exception after ``flag['abort']`` as the interrupt ([`sigint_to_flag`][dvr.interrupts.sigint_to_flag])."""
     seen = 0
     while e is not None and seen < 20:
         if isinstance(e, KeyboardInterrupt) or "KeyboardInterrupt" in str(e)[:4000]:

@@ -3,10 +3,10 @@
 ``dr.wrap`` only lets Dr.Jit call JAX, so the other direction is built here from
 ``jax.pure_callback``:
 
-- :func:`jax_render_vjp` — ``jax.custom_vjp``: the primal callback renders, the backward
+- [`jax_render_vjp`][dvr.jax.jax_render_vjp] — ``jax.custom_vjp``: the primal callback renders, the backward
   callback runs the replayed adjoint (``RenderOp.backward``). For gradient-based solvers
   (BFGS, Adam): one forward + one adjoint pass per gradient.
-- :func:`jax_render_jvp` — ``jax.custom_jvp``: the tangent callback takes a *batch* of
+- [`jax_render_jvp`][dvr.jax.jax_render_jvp] — ``jax.custom_jvp``: the tangent callback takes a *batch* of
   tangents (``vmap_method="expand_dims"``), so ``jax.jacfwd`` (what optimistix least
   squares uses with ``jac="fwd"``) reaches Dr.Jit once. A batch of one runs Dr.Jit's
   forward mode; a larger batch computes every pixel's derivative with respect to every
@@ -14,10 +14,10 @@
   contracts it with the tangents.
 
 Both map ``(emission (R, 3), absorption (R,)) -> images (N, 4)`` RGBA for the fixed rays
-of a :class:`DrjitRenderer` (all views concatenated, row-major per view, or the subset
+of a [`DrjitRenderer`][dvr.jax.DrjitRenderer] (all views concatenated, row-major per view, or the subset
 ``keep`` of them). Everything is float32; the volume and cameras are fixed.
 
-:func:`image_function` wraps either as a function returning one image per camera,
+[`image_function`][dvr.jax.image_function] wraps either as a function returning one image per camera,
 ``(V, H, W, 4)``. Example (a loss of the images and its gradient with respect to the
 knots)::
 
@@ -125,7 +125,7 @@ class DrjitRenderer:
         return rgba_numpy(out)
 
     def render_for_vjp(self, emission, absorption) -> np.ndarray:
-        """Images (N, 4), keeping the AD graph so that the next :meth:`vjp` at the same TF
+        """Images (N, 4), keeping the AD graph so that the next [`vjp`][dvr.jax.DrjitRenderer.vjp] at the same TF
         runs the adjoint alone (one forward + one adjoint per gradient)."""
         q, k = self._check(emission, absorption)
         return rgba_numpy(self._graph(q, k)[2])
@@ -243,8 +243,8 @@ def image_function(volume: Volume, cameras, knots: int, settings: RenderSettings
                    *, mode: str = "reverse"):
     """``f(emission (R, 3), absorption (R,)) -> images (V, H, W, 4)``, one per camera (all
     of one size), differentiable in JAX: ``mode="reverse"`` (``jax.grad``, ``jax.vjp``,
-    through :func:`jax_render_vjp`) or ``"forward"`` (``jax.jvp``, ``jax.jacfwd``,
-    through :func:`jax_render_jvp`). It composes with ``jax.jit``; the renderer runs in
+    through [`jax_render_vjp`][dvr.jax.jax_render_vjp]) or ``"forward"`` (``jax.jvp``, ``jax.jacfwd``,
+    through [`jax_render_jvp`][dvr.jax.jax_render_jvp]). It composes with ``jax.jit``; the renderer runs in
     Dr.Jit (float32) through ``jax.pure_callback``."""
     if mode not in ("reverse", "forward"):
         raise bad("image_function", "mode", mode, "'reverse' (jax.grad) or 'forward' (jax.jvp)")

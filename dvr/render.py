@@ -1,12 +1,12 @@
 """Differentiable rendering: the marcher wrapped as a ``dr.CustomOp``, and ``render()``.
 
-- :func:`render_rays` — RGBA per ray (a Dr.Jit ``Array4f``), differentiable in reverse
+- [`render_rays`][dvr.render.render_rays] — RGBA per ray (a Dr.Jit ``Array4f``), differentiable in reverse
   and forward mode with respect to the emission knots (Float 3R, index 3k + c), the
   absorption knots (Float R) and, when given as a Float with gradients enabled, the s grid
   (nz·ny·nx). The reverse pass replays each ray (``dvr.march.passes.adjoint``) and stores
   only each ray's final colour and transmittance, so its memory does not grow with the
   step count.
-- :func:`render` — NumPy in, NumPy out: float32 ``(H, W, 4)`` images of cameras.
+- [`render`][dvr.render.render] — NumPy in, NumPy out: float32 ``(H, W, 4)`` images of cameras.
 
 The pixel (``docs/theory.md`` §5.6) is ``RGB = C + T_end·background``, ``A = 1 − T_end``.
 """
@@ -50,8 +50,8 @@ class RenderOp(dr.CustomOp):
     """Primal: march each ray; backward: replay it; forward: tangent march. ``material``
     (default plain EA) turns each sample's TF value into what it composites (shaded EA
     passes its own, ``dvr.modes.shading``). ``lanes``: a
-    :class:`dvr.march.LanePermutation` when ``ray`` is in a permuted lane order
-    (:func:`dvr.march.lane_order`): the image and its tangent are put back in ray order,
+    [`dvr.march.LanePermutation`][dvr.march.backend.LanePermutation] when ``ray`` is in a permuted lane order
+    ([`dvr.march.lane_order`][dvr.march.backend.lane_order]): the image and its tangent are put back in ray order,
     ∂L/∂RGBA is brought into lane order for the replay."""
 
     def eval(self, grid, table, ray, st, want_grid_grad, material=EA, lanes=None):
@@ -152,8 +152,8 @@ def render_rays(volume: Volume, emission, absorption, rays: Rays,
         volume: the volume (its geometry, and its s grid unless ``grid`` is given).
         emission: q knots, a Dr.Jit Float of 3R values (index 3k + c) or an array (R, 3).
         absorption: κ knots, a Float of R values or an array (R,).
-        rays: the rays (:meth:`dvr.Rays.from_cameras`).
-        settings: :class:`dvr.RenderSettings` (default: its defaults); ``double``
+        rays: the rays ([`dvr.Rays.from_cameras`][dvr.model.rays.Rays.from_cameras]).
+        settings: [`dvr.RenderSettings`][dvr.model.settings.RenderSettings] (default: its defaults); ``double``
             selects float64 arrays (``dvr.march.types(True)``).
         grid: the s grid as a Float of nz·ny·nx values (index ``(z·ny + y)·nx + x``),
             e.g. with ``dr.enable_grad`` for voxel gradients; default the volume's.
@@ -168,8 +168,8 @@ def render_rays(volume: Volume, emission, absorption, rays: Rays,
 def render_rays_autodiff(volume: Volume, emission, absorption, rays: Rays,
                          settings: RenderSettings | None = None, *, grid=None,
                          max_iterations: int | None = None):
-    """The same image as :func:`render_rays`, differentiated by Dr.Jit's own AD through
-    the symbolic loop (``max_iterations``, default :func:`max_steps`, must bound every
+    """The same image as [`render_rays`][dvr.render.render_rays], differentiated by Dr.Jit's own AD through
+    the symbolic loop (``max_iterations``, default [`max_steps`][dvr.render.max_steps], must bound every
     ray's step count, else the gradients are silently wrong). It stores the loop's
     trajectory: a test oracle for the replayed adjoint, not for production."""
     m, st, g, table = _prepare("render_rays_autodiff", volume, emission, absorption, rays,
@@ -209,7 +209,7 @@ def cameras_list(func: str, cameras) -> tuple[list, bool]:
 
 
 def resolve_settings(func: str, settings=None, **overrides) -> RenderSettings:
-    """``settings`` (default :class:`RenderSettings`) with keyword ``overrides`` applied."""
+    """``settings`` (default [`RenderSettings`][dvr.model.settings.RenderSettings]) with keyword ``overrides`` applied."""
     if settings is None:
         settings = RenderSettings()
     elif not isinstance(settings, RenderSettings):
@@ -235,7 +235,7 @@ def render(volume: Volume, tf: TransferFunction, cameras, settings: RenderSettin
            *, only=None, **overrides):
     """Render one camera (→ float32 ``(H, W, 4)`` RGBA) or a list (→ list of them).
 
-    ``settings``: a :class:`dvr.RenderSettings`; keyword ``overrides`` (``step=…``,
+    ``settings``: a [`dvr.RenderSettings`][dvr.model.settings.RenderSettings]; keyword ``overrides`` (``step=…``,
     ``background=…``, ``jitter_seed=…``, ``early_termination=…``) change fields of it.
     ``only``: indices of the cameras to render (a list of their images comes back; with
     jitter each keeps the offsets it has among all ``cameras``).

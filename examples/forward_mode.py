@@ -17,7 +17,9 @@ vol, tf = scene.volume, scene.transfer
 cams = [scene.cameras[0].with_size(32, 32)]
 rays = dvr.Rays.from_cameras(cams, vol)
 m = dvr.backend()
+# a random direction that leaves κ = 0 knots alone (κ ± h·direction stays >= 0)
 direction = np.random.default_rng(0).standard_normal(tf.knots) * tf.absorption.max()
+direction[tf.absorption <= 0] = 0.0
 
 # Dr.Jit: seed the tangent of κ, propagate forward to the image
 k = m.Float(tf.absorption)

@@ -2,13 +2,13 @@
 
 Modules, one idea each (``docs/fitting.md``):
 
-- ``problem.py`` — :class:`FitProblem`: volume, cameras, targets, scales, residuals;
+- ``problem.py`` — [`FitProblem`][fit.problem.FitProblem]: volume, cameras, targets, scales, residuals;
   ``targets.py`` reading and checking target images; ``sampling.py`` where rays sample s;
 - ``params.py`` — the softplus map and the prior (NumPy and JAX from one formula);
 - ``model.py`` — the image term on Dr.Jit: residuals, Jacobian, normal equations;
 - ``objectives.py`` — what each solver minimises, as JAX functions;
 - ``runners.py`` — one runner per solver family (optimistix, Adam);
-- ``driver.py`` — :func:`fit`: the loop, checkpoints (``checkpoint.py``), Ctrl-C
+- ``driver.py`` — [`fit`][fit]: the loop, checkpoints (``checkpoint.py``), Ctrl-C
   (``dvr.interrupts``), budgets;
 - ``metrics.py``, ``formats.py``, ``report.py`` — PSNR/SSIM/TF errors, how PSNR and SSIM are
   written, and the run folder (written

@@ -2,7 +2,7 @@
 
 On the 2-core machines this project runs on, multi-threaded OpenBLAS next to Dr.Jit's and
 XLA's thread pools made the Jacobian products 5–40× slower and erratic; one thread is
-steady. :func:`blas_threads` sets the count inside a ``with`` block (best effort: a NumPy
+steady. [`blas_threads`][fit.blas.blas_threads] sets the count inside a ``with`` block (best effort: a NumPy
 without a bundled OpenBLAS is left alone).
 """
 

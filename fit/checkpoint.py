@@ -92,7 +92,7 @@ def _number(x, *, integer=False, low=None) -> bool:
     return isinstance(x, (int, float)) and (low is None or x >= low)
 
 
-#: what :func:`check_checkpoint` asks of meta: key → (what it is, test)
+#: what [`check_checkpoint`][fit.checkpoint.check_checkpoint] asks of meta: key → (what it is, test)
 _META = {
     "iteration": ("an integer >= 0", lambda x: _number(x, integer=True, low=0)),
     "best_iteration": ("an integer >= 0", lambda x: _number(x, integer=True, low=0)),
@@ -116,8 +116,8 @@ _META_OPTIONAL = {
 
 
 def check_checkpoint(path, meta: dict, arrays: dict, n_free: int, z_shape: tuple) -> None:
-    """Check that a checkpoint read by :func:`load_checkpoint` holds what a resumed fit
-    needs: the meta keys of :data:`_META` with their types, arrays ``y`` and ``y_best`` of
+    """Check that a checkpoint read by [`load_checkpoint`][fit.checkpoint.load_checkpoint] holds what a resumed fit
+    needs: the meta keys of `_META` with their types, arrays ``y`` and ``y_best`` of
     ``n_free`` finite values, ``z_fixed`` of shape ``z_shape`` and ``state_000 …`` up to
     ``n_state``. Else ``ValueError`` naming ``--resume``, the file and what is wrong."""
     def no(why):

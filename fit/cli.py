@@ -198,7 +198,7 @@ def check_arguments(args) -> None:
 
 
 def build_problem(args):
-    """The :class:`fit.problem.FitProblem` of parsed arguments (validates every input,
+    """The [`fit.problem.FitProblem`][fit.problem.FitProblem] of parsed arguments (validates every input,
     targets included, before any fitting work)."""
     from dvr.io import load_scene
 

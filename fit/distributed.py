@@ -3,44 +3,44 @@
 The loss, the Gauss–Newton matrix JᵀJ and the gradient Jᵀr are sums over rays, so a fit's
 work splits by view. Each worker is a Ray actor — a process with its own Dr.Jit state —
 that holds the problem (volume or volume series, cameras, targets, weights, settings:
-:func:`problem_payload`, sent once) and renders a contiguous range of the ray blocks —
-each view's hit rays, cut into blocks of at most ``BLOCK_RAYS`` (:func:`shard_blocks`,
+[`problem_payload`][fit.distributed.problem_payload], sent once) and renders a contiguous range of the ray blocks —
+each view's hit rays, cut into blocks of at most ``BLOCK_RAYS`` ([`shard_blocks`][fit.distributed.shard_blocks],
 balanced by ray count: with views of up to 65 536 hit rays, runs of whole views); the driver
-(:mod:`fit.driver`, with the optimistix solver) sums what comes back:
+([`fit.driver`][fit.driver], with the optimistix solver) sums what comes back:
 
-- **LM/GN** (:class:`RayBlocks`, the block evaluator of :class:`fit.model.DrjitModel`):
-  each actor returns the :class:`fit.model.NormalBlocks` of its ray blocks (each 7R² + 4R
+- **LM/GN** ([`RayBlocks`][fit.distributed.RayBlocks], the block evaluator of [`fit.model.DrjitModel`][fit.model.DrjitModel]):
+  each actor returns the [`fit.model.NormalBlocks`][fit.model.NormalBlocks] of its ray blocks (each 7R² + 4R
   float64 numbers, R knots: 231 kB at R = 64); the shards' lists, concatenated in shard
-  order, are the blocks of one process in its order (:func:`fit.model.ray_blocks`: view
+  order, are the blocks of one process in its order ([`fit.model.ray_blocks`][fit.model.ray_blocks]: view
   by view), and the model sums them in that order. The sums, the steps and the iteration
   count are therefore those of a single-process fit, to the bit.
-- **BFGS/Adam** (:class:`RayRenderer`, ``DrjitRenderer``'s interface for
+- **BFGS/Adam** ([`RayRenderer`][fit.distributed.RayRenderer], ``DrjitRenderer``'s interface for
   ``dvr.jax.jax_render_vjp``): each actor renders its rays (``n_i × 4`` float32 back); for
   the adjoint it gets its slice of the cotangent and returns its ``(∂q, ∂κ)`` (4R
   float32), which the driver sums. Dr.Jit's adjoint accumulates with float atomics, so
   these equal one process only up to float32 round-off.
 
 **Faults.** The actors are created with ``max_restarts`` and ``max_task_retries``
-(:data:`MAX_RESTARTS`): when a worker process dies (killed, out of memory, a lost node),
-Ray starts a new one — which fetches the payload again from a :class:`PayloadStore` actor
+(`MAX_RESTARTS`): when a worker process dies (killed, out of memory, a lost node),
+Ray starts a new one — which fetches the payload again from a [`PayloadStore`][fit.distributed.PayloadStore] actor
 and rebuilds its blocks — and runs the call it was executing again. Every call is a pure function of the knot
 values, so a retried iteration gives the same numbers and the fit the same result. The
 driver writes the checkpoint after every iteration (``fit.checkpoint``); ``--resume``
 reads it with or without workers.
 
-**Resources.** :func:`ray_session` starts a local cluster (``include_dashboard=False``,
-an object store of :data:`OBJECT_STORE_MB` MB, the machine's CPUs) unless Ray is already
+**Resources.** [`ray_session`][fit.distributed.ray_session] starts a local cluster (``include_dashboard=False``,
+an object store of `OBJECT_STORE_MB` MB, the machine's CPUs) unless Ray is already
 running in this process or an address is given. Each actor asks for ``num_cpus`` (the
 local machine's CPUs divided among the workers; 1 on a joined cluster) and sets its Dr.Jit
 thread pool to as many threads; with the CUDA backend (``DVR_BACKEND=cuda``) each asks
 for one GPU.
 
 **Traffic.** With ``RayBlocks.measure = True`` every call adds the pickled sizes of its
-arguments and results to :attr:`RayBlocks.traffic` (bytes per method), what
+arguments and results to `RayBlocks.traffic` (bytes per method), what
 ``bench/scaling.py`` reports.
 
 Ray is an optional dependency (``pip install -e .[ray]``); without it
-:func:`import_ray` says what to install.
+[`import_ray`][fit.distributed.import_ray] says what to install.
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def problem_payload(problem) -> bytes:
 
 def shard_blocks(problem, workers: int, block_rays: int = BLOCK_RAYS) -> list[tuple[int, int]]:
     """``workers`` contiguous ranges ``(start, stop)`` of the problem's ray blocks
-    (:func:`fit.model.ray_blocks`: every training view's hit rays, cut into runs of at
+    ([`fit.model.ray_blocks`][fit.model.ray_blocks]: every training view's hit rays, cut into runs of at
     most ``block_rays``), balanced by their ray counts; every range has at least one
     block. With views of fewer than ``block_rays`` hit rays a block is a view, and the
     shards are runs of views."""
@@ -135,9 +135,9 @@ def shard_blocks(problem, workers: int, block_rays: int = BLOCK_RAYS) -> list[tu
 # -- the worker ------------------------------------------------------------------------
 class ShardWorker:
     """A Ray actor (this class wrapped by ``ray.remote``): the problem's ray blocks
-    ``blocks = (start, stop)`` (:class:`fit.model.LocalBlocks`) in this process's Dr.Jit.
+    ``blocks = (start, stop)`` ([`fit.model.LocalBlocks`][fit.model.LocalBlocks]) in this process's Dr.Jit.
     ``payload``:
-    :func:`problem_payload` (or the name of a :class:`PayloadStore` actor holding it);
+    [`problem_payload`][fit.distributed.problem_payload] (or the name of a [`PayloadStore`][fit.distributed.PayloadStore] actor holding it);
     ``backend``: ``"llvm"`` or ``"cuda"``; ``threads``: Dr.Jit's
     thread pool (None: its default)."""
 
@@ -210,14 +210,14 @@ def _size(x) -> int:
 
 
 class RayBlocks:
-    """The block evaluator of :class:`fit.model.DrjitModel` on Ray actors (module
+    """The block evaluator of [`fit.model.DrjitModel`][fit.model.DrjitModel] on Ray actors (module
     docstring): ``normal_blocks``, ``images`` and ``jacobians`` as
-    :class:`fit.model.LocalBlocks` has them, over the same blocks in the same order, and
-    :meth:`renderer` for BFGS/Adam.
+    [`fit.model.LocalBlocks`][fit.model.LocalBlocks] has them, over the same blocks in the same order, and
+    [`renderer`][fit.distributed.RayBlocks.renderer] for BFGS/Adam.
 
-    ``workers``: the number of actors (:func:`shard_blocks`); ``cpus``: Ray CPUs per actor
+    ``workers``: the number of actors ([`shard_blocks`][fit.distributed.shard_blocks]); ``cpus``: Ray CPUs per actor
     (also its Dr.Jit threads, at least 1); ``gpus``: Ray GPUs per actor (None: 1 with the
-    CUDA backend, else 0). Ray must be initialised (:func:`ray_session`)."""
+    CUDA backend, else 0). Ray must be initialised ([`ray_session`][fit.distributed.ray_session])."""
 
     def __init__(self, problem, workers: int, *, block_rays: int = BLOCK_RAYS, cpus: float = 1.0,
                  gpus: float | None = None):
@@ -285,7 +285,7 @@ class RayBlocks:
         return self._get([a.pid.remote() for a in self.actors])
 
     def normal_blocks(self, q, k, robust=None) -> list:
-        """Every shard's :class:`fit.model.NormalBlocks`, in the global block order."""
+        """Every shard's [`fit.model.NormalBlocks`][fit.model.NormalBlocks], in the global block order."""
         return [b for part in self.call("normal_blocks", q, k, robust) for b in part]
 
     def images(self, q, k) -> np.ndarray:
@@ -297,7 +297,7 @@ class RayBlocks:
         return [b for part in self.call("jacobians", q, k) for b in part]
 
     def renderer(self) -> "RayRenderer":
-        """The hit rays of every shard as one renderer (a new :class:`RayRenderer`, with
+        """The hit rays of every shard as one renderer (a new [`RayRenderer`][fit.distributed.RayRenderer], with
         its own pass counts, for each objective)."""
         return RayRenderer(self)
 
@@ -312,7 +312,7 @@ class RayBlocks:
 
 class RayRenderer:
     """``DrjitRenderer``'s interface (``n``, ``counts``, ``render``, ``render_for_vjp``,
-    ``vjp``, ``jvp_batch``) over the hit rays of every shard of a :class:`RayBlocks`, in
+    ``vjp``, ``jvp_batch``) over the hit rays of every shard of a [`RayBlocks`][fit.distributed.RayBlocks], in
     the global order; ``counts`` counts passes over all rays, as one renderer would."""
 
     def __init__(self, blocks: RayBlocks):
@@ -413,7 +413,7 @@ def ray_session(workers: int | None = None, address: str | None = None, *,
 @contextmanager
 def sharded_evaluator(problem, workers: int | None = None, address: str | None = None, *,
                       block_rays: int = BLOCK_RAYS):
-    """A :class:`RayBlocks` of ``workers`` actors on the Ray of :func:`ray_session` for the
+    """A [`RayBlocks`][fit.distributed.RayBlocks] of ``workers`` actors on the Ray of [`ray_session`][fit.distributed.ray_session] for the
     duration of the block (its actors stopped at the end). Without ``workers`` (an
     ``address`` given): one worker per GPU of the cluster with the CUDA backend, else per
     CPU, at most one per ray block. CPUs per actor: the local machine's divided among

@@ -1,8 +1,8 @@
-"""The fit loop: :func:`fit` runs a solver on a :class:`fit.problem.FitProblem`.
+"""The fit loop: [`fit`][fit] runs a solver on a [`fit.problem.FitProblem`][fit.problem.FitProblem].
 
 Solvers (``fit.runners``): ``"lm"`` — optimistix ``LevenbergMarquardt`` on the Dr.Jit
 renderer (Jacobian path ``jacobian=``: ``"compressed"`` normal equations, default;
-``"full"`` residuals; ``"bridge"`` JVPs, see :mod:`fit.model`); ``"gn"`` — Gauss–Newton,
+``"full"`` residuals; ``"bridge"`` JVPs, see [`fit.model`][fit.model]); ``"gn"`` — Gauss–Newton,
 same residuals; ``"bfgs"`` — optimistix BFGS with gradients from the replayed adjoint;
 ``"adam"`` — the DiffDVR first-order baseline (Adam, lr 0.8, β = (0.9, 0.999), 200
 iterations, DiffDVR's colour parametrisation, L1 + ``adam_smooth`` × colour smoothness,
@@ -21,18 +21,17 @@ stop at once) or a ``KeyboardInterrupt`` raised by the callback — in every cas
 **Rounds: λ from the evidence, the robust scale from the residuals.** With
 ``problem.smoothness = "auto"`` the fit runs in rounds: a solve at the current λ until it
 converges or stalls, then λ moves to the evidence's fixed point at the solution
-(:func:`fit.evidence.evidence`) and the solver restarts there, until λ changes by less
-than 25 % (at most :data:`MAX_ROUNDS` rounds; the first λ is :func:`fit.evidence.
-initial_lambda` from the flat start, a continuation, and the evidence at the start for
+([`fit.evidence.evidence`][fit.evidence.evidence]) and the solver restarts there, until λ changes by less
+than 25 % (at most `MAX_ROUNDS` rounds; the first λ is [`fit.evidence.initial_lambda`][fit.evidence.initial_lambda] from the flat start, a continuation, and the evidence at the start for
 ``init="scene"``). A robust loss with unknown noise takes its scale ``c = k·σ̂`` from the
 residuals' median absolute deviation (σ̂ = 1.4826·MAD) at the start and again at the end
 of each round. Losses of different rounds are different functions: the best iterate
-is the best of the last round. At the end, :func:`fit.evidence.posterior` gives every
+is the best of the last round. At the end, [`fit.evidence.posterior`][fit.evidence.posterior] gives every
 knot's one-sigma value (``FitResult.uncertainty``) with the noise given or estimated.
 
 **Workers.** ``workers=N`` (a local Ray cluster, started and stopped here) or
 ``ray_address=ADDR`` (an existing cluster) shard the training views over Ray actors
-(:mod:`fit.distributed`): the solver stays here, each actor renders its views and sends
+([`fit.distributed`][fit.distributed]): the solver stays here, each actor renders its views and sends
 back their per-block normal equations (LM/GN) or images and VJPs (BFGS/Adam), summed here
 in a fixed block order, so LM/GN take the same steps as in one process. The checkpoint is
 written here, and a run can be resumed with or without workers.
@@ -83,7 +82,7 @@ LAM_SETTLED = 1.25
 
 @dataclass
 class FitResult:
-    """Outcome of :func:`fit`.
+    """Outcome of [`fit`][fit].
 
     ``z_best``: pre-activations (R, 4) of the best iterate (lowest loss L);
     ``tf``: its transfer function; ``history``: one dict per iteration (``iteration``,
@@ -147,7 +146,7 @@ def fingerprint(problem: FitProblem, solver: str, init: str, seed: int, jacobian
 def heldout_fingerprint(problem: FitProblem) -> str:
     """A hash of the held-out views (cameras and target images): a checkpoint records it
     (meta ``heldout_fingerprint``), and a resumed fit refuses other held-out targets.
-    Kept apart from :func:`fingerprint`, so checkpoints written before it still resume."""
+    Kept apart from [`fingerprint`][fit.driver.fingerprint], so checkpoints written before it still resume."""
     h = hashlib.sha1()
     h.update(repr([(c.eye, c.target, c.up, c.projection, c.fov, c.height, c.width, c.height_px)
                    for c in problem.heldout]).encode())
@@ -198,7 +197,7 @@ def _validate(problem, solver, max_steps, rtol, atol, time_budget, init):
 
 def fit(problem: FitProblem, solver: str = "lm", *, workers: int | None = None,
         ray_address: str | None = None, **options) -> FitResult:
-    """Fit the problem's transfer function (keyword options: :func:`_fit`). NumPy's
+    """Fit the problem's transfer function (keyword options: `_fit`). NumPy's
     OpenBLAS runs single-threaded meanwhile (``fit.blas``): beside Dr.Jit's and XLA's
     thread pools on two cores, its threads made a 257² Cholesky take 170 ms instead of 1.
     Dr.Jit's kernel compilation is timed meanwhile (``dvr.march.CompileClock``) and
@@ -207,7 +206,7 @@ def fit(problem: FitProblem, solver: str = "lm", *, workers: int | None = None,
     ``workers``: shard the training views over this many Ray actors (a local cluster is
     started, unless Ray is running in this process already or ``ray_address`` names a
     cluster to join; the one started here is stopped at the end); see the module
-    docstring and :mod:`fit.distributed`. Needs the ``ray`` extra."""
+    docstring and [`fit.distributed`][fit.distributed]. Needs the ``ray`` extra."""
     with blas_threads(1), CompileClock() as clock:
         if workers is None and ray_address is None:
             return _fit(problem, solver, clock, **options)
@@ -238,7 +237,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
     """Fit the problem's transfer function (see the module docstring).
 
     Args:
-        problem: the :class:`FitProblem`.
+        problem: the [`FitProblem`][fit.problem.FitProblem].
         solver: one of ``lm``, ``gn``, ``bfgs``, ``adam``, ``adam_tuned``, ``lm_jax``.
         init: ``"flat"`` (q = q_scale, κ = κ_scale everywhere) or ``"scene"`` (the
             problem's ``init_tf``). The DiffDVR Adam (``adam``) ignores it: its start is
@@ -252,7 +251,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
         rtol, atol: optimistix stopping tolerances (Cauchy test on y and the residuals).
         run_dir: where ``checkpoint.npz`` goes (None: no checkpoints).
         resume: continue from ``run_dir/checkpoint.npz`` (exact solver state); refused
-            for a checkpoint of another problem (:func:`fingerprint`).
+            for a checkpoint of another problem ([`fingerprint`][fit.driver.fingerprint]).
         callback: ``callback(info: dict)`` after every iteration; raising
             KeyboardInterrupt there stops the fit like Ctrl-C.
         jacobian: ``"compressed"``, ``"full"`` or ``"bridge"`` (LM/GN).
@@ -272,7 +271,7 @@ def _fit(problem: FitProblem, solver: str, clock: CompileClock, *, init: str = "
             learning rate and loss (``l1``/``l2``, tuned Adam only); defaults in
             ``fit.runners``.
         lm_tau: LM's initial damping relative to the mean curvature
-            (:func:`fit.model.lm_gain`, default ``fit.model.LM_TAU``).
+            ([`fit.model.lm_gain`][fit.model.lm_gain], default ``fit.model.LM_TAU``).
         evaluator: what renders the training rays (None: this process; a
             ``fit.distributed.RayBlocks``: Ray workers), shared by every model of the fit
             and by the renderer of BFGS and the Adams.

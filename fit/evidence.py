@@ -16,9 +16,9 @@ The evidence p(images | α, β) is largest where
     β ≤ 1/σ_q²                   (σ_q = ``problem.noise_floor``, the quantisation noise of
                                   integer targets, ``fit.problem``: σ is never below it)
 
-:func:`evidence` iterates these to their fixed point at fixed θ; the fit (``fit.driver``)
+[`evidence`][fit.evidence.evidence] iterates these to their fixed point at fixed θ; the fit (``fit.driver``)
 alternates it with a refit at the new λ. The loss's λ is ``α/(β·M)`` (the loss divides the
-data term by the residual count M, ``fit.problem``). :func:`posterior` gives the one-sigma
+data term by the residual count M, ``fit.problem``). [`posterior`][fit.evidence.posterior] gives the one-sigma
 values ``sqrt(diag A⁻¹)`` per knot and quantity — the Laplace approximation of the posterior
 of θ — and flags the knots whose sigma exceeds their value as *not identifiable* (the
 images cannot tell them from zero).
@@ -76,7 +76,7 @@ def _trace_term(H, LtL, alpha, beta):
 def evidence(problem, blocks, theta, lam: float, sigma: float | None = None,
              iters: int = 100, rtol: float = 1e-6, fix_lam: bool = False) -> Evidence:
     """The (α, β) fixed point of the module docstring at knot values ``theta`` ``(R, 4)``
-    with the data term of ``blocks`` (:class:`fit.model.NormalBlocks` at θ), starting from
+    with the data term of ``blocks`` ([`fit.model.NormalBlocks`][fit.model.NormalBlocks] at θ), starting from
     the loss's ``lam``; ``sigma`` fixes β = 1/σ² (residual units); ``fix_lam`` keeps λ
     (only β moves: the noise estimate of a fit with a given λ). An estimated σ is kept at
     or above ``problem.noise_floor`` when the problem has one (8-bit targets: the rounding
@@ -127,10 +127,10 @@ def initial_lambda(problem, blocks, ratio: float = 0.1) -> float:
 def posterior(problem, blocks, theta, lam: float, sigma: float, meat=None, step_score=None) -> dict:
     """The one-sigma values of every knot at ``theta`` ``(R, 4)``: ``sqrt(diag A⁻¹)`` with
     ``A = H/σ² + α·LᵀL``, α = λ·M/σ² (module docstring) — or, given the tile-clustered
-    ``meat`` (4R × 4R) and the step's score (4R) of :func:`fit.sandwich.score_meat`, the
-    error bars that include model error (:func:`fit.sandwich.model_error_sigma`: the
-    sandwich spread and the prior's and the step's bias), with the Laplace values and the
-    parts kept (``"laplace_*"``, ``"spread_*"``, ``"prior_bias_*"``, ``"step_bias_*"``,
+    ``meat`` (4R × 4R) and the step's score (4R) of [`fit.sandwich.score_meat`][fit.sandwich.score_meat], the
+    error bars that include model error ([`fit.sandwich.model_error_sigma`][fit.sandwich.model_error_sigma]: the
+    sandwich spread and the prior's, the step's and the knots' bias), with the Laplace values and the
+    parts kept (``"laplace_*"``, ``"spread_*"``, ``"prior_bias_*"``, ``"step_bias_*"``, ``"knot_bias_*"``,
     * = ``absorption`` (R,) / ``emission`` (R, 3)). Returns ``{"absorption": (R,),
     "emission": (R, 3), "identifiable": (R,) bool (every quantity of the knot has
     sigma ≤ value), "absorption_identifiable", "emission_identifiable" (per quantity),

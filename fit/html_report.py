@@ -1,10 +1,10 @@
 """``report.html``: a fit's run folder on one self-contained page.
 
-:func:`write_html` reads what ``fit.report.write_report`` left in a run folder —
+[`write_html`][fit.html_report.write_html] reads what ``fit.report.write_report`` left in a run folder —
 ``metrics.json``, ``fit_tf.png``, ``fit_loss.png``, ``views/*.png`` — and writes
-``report.html`` beside them: first the verdict (:func:`verdict`: one line, then what was
-fitted to what — :func:`target_source` —, what the status means —
-:data:`STATUS_MEANING` —, whether λ sits at a limit of ``fit.evidence.LAM_RANGE``, how
+``report.html`` beside them: first the verdict ([`verdict`][fit.html_report.verdict]: one line, then what was
+fitted to what — [`target_source`][fit.html_report.target_source] —, what the status means —
+`STATUS_MEANING` —, whether λ sits at a limit of ``fit.evidence.LAM_RANGE``, how
 well the ±1σ bands cover a known truth, the worst identifiable knot in words; links to
 ``transfer.toml`` and ``metrics.json``, the only links of the page, and the ``dvr render``
 command that uses the result), then the headline figures (solver, status, iterations, times,
@@ -133,7 +133,7 @@ def _ranges(ks) -> str:
 
 
 def _db(x) -> str:
-    """A PSNR without its unit, for the sortable table (:func:`fit.report.fmt_psnr`)."""
+    """A PSNR without its unit, for the sortable table ([`fit.report.fmt_psnr`][fit.report.fmt_psnr])."""
     return fmt_psnr(x).removesuffix(" dB")
 
 
@@ -257,7 +257,7 @@ def _worst_sentence(m: dict) -> str | None:
 def verdict(m: dict) -> list[str]:
     """The run in sentences, first the one-line verdict: ``[line, targets, ending, λ,
     bands, worst knot]`` (plain text; the worst knot only with a known truth). Every
-    part comes from ``metrics.json`` (:func:`target_source`, :data:`STATUS_MEANING`,
+    part comes from ``metrics.json`` ([`target_source`][fit.html_report.target_source], `STATUS_MEANING`,
     ``fit.evidence.LAM_RANGE``, ``calibration``, ``tf_error.worst_knot``)."""
     kind, src = target_source(m)
     st = m.get("status") or "—"

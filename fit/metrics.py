@@ -1,6 +1,6 @@
 """Image and transfer-function error measures of a fit.
 
-- :func:`psnr` and :func:`ssim` compare rendered RGB images with targets. Both normalise
+- [`psnr`][fit.metrics.psnr] and [`ssim`][fit.metrics.ssim] compare rendered RGB images with targets. Both normalise
   by a *peak* radiance (default: the largest target RGB value of the image set), since the
   images are linear HDR radiance, not 8-bit values: PSNR = 10·log10(peak² / MSE) with the
   MSE over all pixels and the three colour channels of all views; SSIM is the mean over
@@ -8,10 +8,10 @@
   window 11×11 with σ = 1.5, ``K1 = 0.01``, ``K2 = 0.03``, statistics over the window
   positions that lie fully inside the image (the "valid" region, as in the reference
   MATLAB code).
-- :func:`tf_error` is the relative L2 error of q (all channels together) and of κ between
+- [`tf_error`][fit.metrics.tf_error] is the relative L2 error of q (all channels together) and of κ between
   a fitted and a true transfer function, weighted over s by what the training images see
   of each value: the path length the training rays sample there times the transmittance
-  in front of the samples (:func:`fit.sampling.visible_histogram`, under the true TF).
+  in front of the samples ([`fit.sampling.visible_histogram`][fit.sampling.visible_histogram], under the true TF).
   Values of s that no ray samples, or only behind opaque material, get (almost) weight 0:
   they leave no trace in any image and cannot be recovered. It also reports the worst
   identifiable knot — the largest error at a knot the images see — so that an average
@@ -115,14 +115,14 @@ WORST_KNOT_MIN_WEIGHT = 1e-3
 def tf_error(fitted, true, hist_counts, hist_edges, identifiable=None) -> dict:
     """Weighted relative L2 errors of a fitted transfer function, and its worst knot.
 
-    ``fitted``, ``true``: :class:`dvr.TransferFunction` (any knot counts; both are read
+    ``fitted``, ``true``: [`dvr.TransferFunction`][dvr.model.transfer.TransferFunction] (any knot counts; both are read
     at the bin centres). ``hist_counts``/``hist_edges``: the weights h_b of bins of s —
-    :func:`fit.sampling.visible_histogram` (what the metric is meant for) or the plain
+    [`fit.sampling.visible_histogram`][fit.sampling.visible_histogram] (what the metric is meant for) or the plain
     sample histogram. Returns ``{"kappa": e_κ, "q": e_q, "worst_knot": {...}}`` with
     ``e_κ = sqrt(Σ_b h_b (κ_fit − κ_true)² / Σ_b h_b κ_true²)`` (b over bins at their
     centres) and ``e_q`` the same with the squared difference summed over R, G, B.
     ``worst_knot``: at the fitted TF's knots s_k whose weight ``Σ_b h_b·hat_k(s_b)`` is at
-    least :data:`WORST_KNOT_MIN_WEIGHT` of the largest (and, when ``identifiable`` — bool
+    least `WORST_KNOT_MIN_WEIGHT` of the largest (and, when ``identifiable`` — bool
     ``(R,)`` — is given, flagged identifiable), the largest ``|κ_fit − κ_true|(s_k)`` and
     ``‖q_fit − q_true‖(s_k)`` relative to the weighted RMS of the truth:
     ``{"kappa", "q", "kappa_knot", "q_knot", "knots_counted"}``.

@@ -6,17 +6,17 @@ whose rays hit the volume box: ``r = w·(img(q(y), κ(y)) − target)`` (M' = 4�
 **Normal equations, accumulated by blocks.** The rays are cut into blocks (each view's hit
 rays, at most ``block_rays`` per block, in view order). A block's Dr.Jit Jacobian replay
 (``dvr.jax.DrjitRenderer.jacobian``: every pixel's derivative with respect to every knot)
-is contracted at once into :class:`NormalBlocks` — the R-space sums ``Σ wJ_qᵀ wJ_q``,
+is contracted at once into [`NormalBlocks`][fit.model.NormalBlocks] — the R-space sums ``Σ wJ_qᵀ wJ_q``,
 ``Σ wJ_κᵀ wJ_κ``, ``Σ wJ_qᵀ wJ_κ``, ``Σ wJᵀ r`` and ``Σ r²`` in float64, using the block
 structure (∂RGB_c/∂q_{k,c'} = 0 for c ≠ c', ∂A/∂q = 0) — and the blocks are summed in a
 fixed order, so the result does not depend on how the blocks are shared between workers.
-:meth:`NormalBlocks.assemble` restricts them to the free knots and applies the softplus
+[`NormalBlocks.assemble`][fit.model.NormalBlocks.assemble] restricts them to the free knots and applies the softplus
 chain rule: ``G = [J r]ᵀ[J r]`` ((P+1)×(P+1)).
 
-**The prior.** With a curvature prior of weight λ (:class:`fit.params.CurvaturePrior`)
+**The prior.** With a curvature prior of weight λ ([`fit.params.CurvaturePrior`][fit.params.CurvaturePrior])
 the residual vector has the rows ``p = √(λM)·L·θ(y)`` as well; their Gram matrix
 ``[J_p p]ᵀ[J_p p]`` (``J_p = √(λM)·L·∂θ/∂y``) is added to G, so the compressed residual
-below carries the prior too. **Robust losses** (:mod:`fit.robust`) replace each image
+below carries the prior too. **Robust losses** (`fit.robust`) replace each image
 residual by ``r̃ = ψ(r)`` and its Jacobian row by ``ψ'(r)·J`` before the sums.
 
 **Compression.** With ``G = UᵀU`` (Cholesky, U upper triangular), the compressed residual
@@ -46,7 +46,7 @@ from .blas import blas_threads
 __all__ = ["DrjitModel", "LocalBlocks", "NormalBlocks", "SeriesRenderer", "ray_blocks",
            "lm_gain", "LM_TAU", "BLOCK_RAYS"]
 
-#: LM damping relative to the mean curvature at the start: see :func:`lm_gain`
+#: LM damping relative to the mean curvature at the start: see [`lm_gain`][fit.model.lm_gain]
 LM_TAU = 1e-8
 #: most rays in one Jacobian block (bounds the N·R·5 float32 Jacobian of a replay)
 BLOCK_RAYS = 1 << 16
@@ -78,7 +78,7 @@ class NormalBlocks:
     def of(img, Jq, Jk, target, weight, robust=None) -> "NormalBlocks":
         """The sums of one block from its images ``(n, 4)``, compact Jacobian ``Jq (n, R)``
         and ``Jk (n, R, 4)`` (``DrjitRenderer.jacobian``), targets and weights ``(n, 4)``;
-        ``robust`` (a :class:`fit.robust.RobustLoss`) transforms the residuals."""
+        ``robust`` (a `fit.robust.RobustLoss`) transforms the residuals."""
         w = np.asarray(weight, np.float64)
         res = (np.asarray(img, np.float64) - target) * w
         if robust is not None:
@@ -116,7 +116,7 @@ class NormalBlocks:
 
     def assemble(self, params, z) -> np.ndarray:
         """``G = [J r]ᵀ[J r]`` ((P+1)×(P+1), float64) over the free knots of ``params``
-        (:class:`fit.params.Parametrisation`) at pre-activations ``z``, the softplus chain
+        ([`fit.params.Parametrisation`][fit.params.Parametrisation]) at pre-activations ``z``, the softplus chain
         rule applied; unknown order: 4 per free knot (q_r, q_g, q_b, κ)."""
         F = params.free_index
         nf, P = F.size, params.n_params
@@ -153,8 +153,8 @@ def ray_blocks(problem, block_rays: int = BLOCK_RAYS, views=None) -> list[np.nda
 
 class LocalBlocks:
     """The ray blocks of a problem's training views (or of ``views`` of them), rendered in
-    this process: the block evaluator of :class:`DrjitModel`. ``blocks``: optionally a
-    range ``(start, stop)`` of those blocks (:func:`ray_blocks` order) to keep — a worker's
+    this process: the block evaluator of [`DrjitModel`][fit.model.DrjitModel]. ``blocks``: optionally a
+    range ``(start, stop)`` of those blocks ([`ray_blocks`][fit.model.ray_blocks] order) to keep — a worker's
     share. A distributed evaluator (``fit.distributed``) has the same methods over the
     same blocks in the same order, so that the sums over blocks come out the same to the
     bit.
@@ -194,7 +194,7 @@ class LocalBlocks:
         return sum(r.n for r, _, _ in self.blocks)
 
     def normal_blocks(self, q, k, robust=None) -> list[NormalBlocks]:
-        """One :class:`NormalBlocks` per block at knot values ``(q, κ)`` (one primal render
+        """One [`NormalBlocks`][fit.model.NormalBlocks] per block at knot values ``(q, κ)`` (one primal render
         and one Jacobian replay each), in block order."""
         with blas_threads(1):
             return [NormalBlocks.of(*r.jacobian(q, k), tgt, w, robust)
@@ -213,7 +213,7 @@ class LocalBlocks:
         """The rays of these blocks as one renderer with ``DrjitRenderer``'s interface
         (``render``, ``render_for_vjp``, ``vjp``, ``jvp_batch``; rays in the blocks' order)
         for the solvers that take gradients or JVPs of the images (BFGS, Adam, the
-        ``bridge`` Jacobian): :meth:`SeriesRenderer.hits` — a new one, with its own pass
+        ``bridge`` Jacobian): [`SeriesRenderer.hits`][fit.model.SeriesRenderer.hits] — a new one, with its own pass
         counts, for each objective."""
         return SeriesRenderer.hits(self.problem, keep=self.index)
 
@@ -281,7 +281,7 @@ class SeriesRenderer:
         return self._gather(lambda r: r.render(emission, absorption))
 
     def render_for_vjp(self, emission, absorption) -> np.ndarray:
-        """Images (n, 4), keeping each part's AD graph for the :meth:`vjp` that follows."""
+        """Images (n, 4), keeping each part's AD graph for the [`vjp`][fit.model.SeriesRenderer.vjp] that follows."""
         return self._gather(lambda r: r.render_for_vjp(emission, absorption))
 
     def vjp(self, emission, absorption, cotangent) -> tuple[np.ndarray, np.ndarray]:
@@ -304,7 +304,7 @@ class SeriesRenderer:
 
 def prior_gram(problem, lam: float, z, params=None) -> np.ndarray:
     """``[J_p p]ᵀ[J_p p]`` ((P+1)×(P+1)) of the prior rows ``p = √(λM)·L·θ`` at ``z`` over
-    the free knots (the unknown order of :meth:`NormalBlocks.assemble`)."""
+    the free knots (the unknown order of [`NormalBlocks.assemble`][fit.model.NormalBlocks.assemble])."""
     par = params or problem.params
     P = par.n_params
     G = np.zeros((P + 1, P + 1))
@@ -326,8 +326,8 @@ class DrjitModel:
     """Residuals of the free pre-activations ``y`` and their Jacobian, on Dr.Jit (module
     docstring); ``mode`` is ``"compressed"`` (default, the prior of weight ``lam`` inside)
     or ``"full"`` (image residuals only; the caller appends the prior's). ``robust``: a
-    :class:`fit.robust.RobustLoss` or None. ``evaluator``: what renders the ray blocks —
-    :class:`LocalBlocks` (default) or a distributed one with the same methods."""
+    `fit.robust.RobustLoss` or None. ``evaluator``: what renders the ray blocks —
+    [`LocalBlocks`][fit.model.LocalBlocks] (default) or a distributed one with the same methods."""
 
     def __init__(self, problem, z_fixed, mode: str = "compressed", block_rays: int = BLOCK_RAYS,
                  *, lam: float = 0.0, robust=None, evaluator=None):
@@ -379,7 +379,7 @@ class DrjitModel:
 
     # -- normal equations -------------------------------------------------------------
     def normal_blocks(self, q, k) -> NormalBlocks:
-        """The :class:`NormalBlocks` of all ray blocks at knot values ``(q, κ)``: one
+        """The [`NormalBlocks`][fit.model.NormalBlocks] of all ray blocks at knot values ``(q, κ)``: one
         primal render and one Jacobian replay per block, summed in block order."""
         total = NormalBlocks.zeros(self.p.knots)
         for b in self.evaluator.normal_blocks(q, k, self.robust):
@@ -389,14 +389,14 @@ class DrjitModel:
         return total
 
     def share_blocks(self, other: "DrjitModel | None") -> None:
-        """Reuse ``other``'s cached :class:`NormalBlocks` (they do not depend on λ) when it
+        """Reuse ``other``'s cached [`NormalBlocks`][fit.model.NormalBlocks] (they do not depend on λ) when it
         renders with the same kind of evaluator and the same robust loss."""
         if (other is not None and other is not self and other.robust == self.robust
                 and type(other.evaluator) is type(self.evaluator)):
             self._blocks.update(other._blocks)
 
     def blocks_at(self, y) -> NormalBlocks:
-        """:meth:`normal_blocks` at the free pre-activations ``y`` (the last few cached)."""
+        """[`normal_blocks`][fit.model.DrjitModel.normal_blocks] at the free pre-activations ``y`` (the last few cached)."""
         y, key = self._key(y)
         if key not in self._blocks:
             while len(self._blocks) >= 4:

@@ -1,23 +1,23 @@
 """What each solver minimises, as JAX functions of the free pre-activations ``y``.
 
-- :func:`least_squares` — the residual vector for LM/GN on Dr.Jit: the compressed normal
+- [`least_squares`][fit.objectives.least_squares] — the residual vector for LM/GN on Dr.Jit: the compressed normal
   equations (the prior inside; rendered by Dr.Jit or, for LM-JAX, by the JAX reference:
-  the model's evaluator) or the full residuals (:class:`fit.model.DrjitModel`), or
+  the model's evaluator) or the full residuals ([`fit.model.DrjitModel`][fit.model.DrjitModel]), or
   the plain JVP bridge (``dvr.jax.jax_render_jvp``); for the last two the prior residuals
-  ``√(λM)·L·θ`` of :mod:`fit.params` are appended;
-- :func:`l2_loss` — the problem's loss L as one scalar (BFGS), gradients from the replayed
+  ``√(λM)·L·θ`` of [`fit.params`][fit.params] are appended;
+- [`l2_loss`][fit.objectives.l2_loss] — the problem's loss L as one scalar (BFGS), gradients from the replayed
   adjoint (``dvr.jax.jax_render_vjp``);
-- :func:`adam_loss` — a first-order loss: DiffDVR's (mean |image residual| + ``smooth``
+- [`adam_loss`][fit.objectives.adam_loss] — a first-order loss: DiffDVR's (mean |image residual| + ``smooth``
   × mean squared first difference of the colours in [0, 1]) or the plain L1 / L2 image
   loss of the tuned Adam.
 
 The Dr.Jit ones take an ``evaluator``: what renders the training rays — None (this process,
-:class:`fit.model.LocalBlocks` and :class:`fit.model.SeriesRenderer`) or a distributed one
+[`fit.model.LocalBlocks`][fit.model.LocalBlocks] and [`fit.model.SeriesRenderer`][fit.model.SeriesRenderer]) or a distributed one
 (``fit.distributed.RayBlocks``: the views sharded over Ray workers).
 
 Each takes the prior weight ``lam`` (λ of the loss) and an optional robust loss
-(:class:`fit.robust.RobustLoss`, the image residuals ``r`` become ``ψ(r)``) and returns an
-:class:`Objective`: ``fn(y, args) -> (value, None)`` in optimistix's convention, how to turn
+(`fit.robust.RobustLoss`, the image residuals ``r`` become ``ψ(r)``) and returns an
+[`Objective`][fit.objectives.Objective]: ``fn(y, args) -> (value, None)`` in optimistix's convention, how to turn
 the value into the problem's loss (``loss = raw·loss_scale + loss_offset``), and the
 renderer-pass counts it accumulates.
 """
@@ -111,7 +111,7 @@ def least_squares(problem, z_fixed, jacobian: str = "compressed", gain: float = 
                   model: DrjitModel | None = None, *, lam: float = 0.0,
                   robust=None, evaluator=None) -> Objective:
     """LM/GN residuals on Dr.Jit (module docstring); ``model`` reuses a
-    :class:`DrjitModel` of the same mode, prior, robust loss and evaluator (its cached
+    [`DrjitModel`][fit.model.DrjitModel] of the same mode, prior, robust loss and evaluator (its cached
     first Jacobian included)."""
     if jacobian not in JACOBIANS:
         raise bad("fit", "jacobian", jacobian, "'compressed' (default), 'full' or 'bridge'")
@@ -160,10 +160,10 @@ def adam_loss(problem, z_fixed, smooth: float = 0.0, params=None, loss: str = "l
     """A first-order loss through the replayed adjoint: the mean image loss over the M
     residuals, ``l1`` (Σ|r|/M, DiffDVR's) or ``l2`` (½Σr²/M, the problem's L without a
     prior), plus ``smooth`` × the mean over knots and channels of (c_{k+1} − c_k)² with
-    c the colours of a :class:`fit.params.ColourParametrisation` (DiffDVR's prior, in
+    c the colours of a [`fit.params.ColourParametrisation`][fit.params.ColourParametrisation] (DiffDVR's prior, in
     its [0, 1] units) — or of q/q_scale for the problem's own parametrisation.
     ``params``: the parametrisation of ``y`` (default the problem's); ``evaluator``: as
-    :func:`least_squares`."""
+    [`least_squares`][fit.objectives.least_squares]."""
     if loss not in ("l1", "l2"):
         raise bad("adam_loss", "loss", loss, "'l1' or 'l2'")
     par = problem.params if params is None else params

@@ -9,7 +9,7 @@ Unknowns: the knot values of q (R×3) and κ (R) on R uniform knots (``docs/theo
 ``z_fixed`` holds the rest. θ = (q, κ) flattened the same way (index 4k + c, c = 3 for κ)
 is what the prior and the posterior speak of.
 
-**The curvature prior** (:class:`CurvaturePrior`) penalises the second derivative of each
+**The curvature prior** ([`CurvaturePrior`][fit.params.CurvaturePrior]) penalises the second derivative of each
 of the four functions f ∈ {q_R, q_G, q_B, κ} of s, made dimensionless first:
 
     κ̃(s) = κ(s)·L̄,   q̃_c(s) = q_c(s)·L̄/peak,
@@ -125,7 +125,7 @@ class ColourParametrisation(Parametrisation):
 
     (``colour_scale``: the radiance of colour 1, e.g. the targets' brightest value, so
     that an opaque region, whose radiance tends to q/κ, shows ``colour_scale·c``). Used by
-    the DiffDVR Adam baseline only; :meth:`colour` gives the units its prior acts on."""
+    the DiffDVR Adam baseline only; [`colour`][fit.params.ColourParametrisation.colour] gives the units its prior acts on."""
 
     colour_scale: float = 1.0
 
@@ -182,7 +182,7 @@ class CurvaturePrior:
     def matrix(self) -> np.ndarray:
         """L with ``Σ_f ∫(f̃'')² ds ≈ ‖L·θ‖²`` for θ flattened row-major (index 4k + c):
         ``L[4i + c, 4j + c] = D2[i, j]·u_c/h^{3/2}`` with D2 the (R−2)×R second
-        difference and u the :attr:`units`."""
+        difference and u the [`units`][fit.params.CurvaturePrior.units]."""
         R = self.knots
         h = 1.0 / (R - 1)
         L = np.zeros((self.rank, 4 * R))
@@ -196,7 +196,7 @@ class CurvaturePrior:
 
     def residual(self, theta, xp=np):
         """``L·θ`` for θ ``(R, 4)``: the 4·(R − 2) second differences, dimensionless and
-        scaled as :meth:`matrix` (``‖·‖²`` is the curvature integral)."""
+        scaled as [`matrix`][fit.params.CurvaturePrior.matrix] (``‖·‖²`` is the curvature integral)."""
         h = 1.0 / (self.knots - 1)
         d2 = theta[:-2] - 2.0 * theta[1:-1] + theta[2:]
         return (d2 * xp.asarray(self.units / h ** 1.5, dtype=theta.dtype)).ravel()

@@ -1,12 +1,12 @@
 """The transfer-function fitting problem: recover emission q(s) and absorption κ(s).
 
-Inputs: a scene's volume, cameras, image size and :class:`dvr.RenderSettings`, and target
+Inputs: a scene's volume, cameras, image size and [`dvr.RenderSettings`][dvr.model.settings.RenderSettings], and target
 images of the training views (RGBA radiance, ``docs/theory.md``), either read from EXR
-files (:func:`fit.targets.load_targets`) or rendered from the scene's own transfer
+files ([`fit.targets.load_targets`][fit.targets.load_targets]) or rendered from the scene's own transfer
 function (a synthetic study: that function is then only the ground truth for the
 TF-error metrics, never seen by the fit).
 
-Unknowns: the knot values of q and κ through the softplus map of :mod:`fit.params`, with
+Unknowns: the knot values of q and κ through the softplus map of [`fit.params`][fit.params], with
 
     κ_scale = −ln(1 − ā)/L̄,   q_scale = κ_scale · c̄/ā
 
@@ -15,7 +15,7 @@ length in the box: a homogeneous medium with κ_scale gives the targets' mean op
 c̄ the mean emitted RGB of those pixels: an opaque medium of colour c̄). The flat start is
 q = q_scale and κ = κ_scale at every knot. Only pixels whose alpha residual has a weight
 > 0 give ā; targets without alpha (RGB screenshots: alpha weight 0, ``fit.targets``) take
-ā = mean(d)/max(d) clipped to [:data:`RGB_START_OPACITY`, 0.95] instead, d =
+ā = mean(d)/max(d) clipped to [`RGB_START_OPACITY`, 0.95] instead, d =
 max_c |RGB − background| per hit pixel (the largest change from the background counts as
 opaque). The floor ā ≥ 0.5 starts such fits from a fairly opaque medium: without the alpha
 residual nothing holds κ up, and from a nearly transparent start, fits of the tiny scene of
@@ -24,7 +24,7 @@ where from ā = 0.5 they reached the targets.
 
 Residuals (all training views, pixels whose ray hits the volume box: the others do not
 depend on the TF, they only add a constant to the loss): ``w·(RGB − RGB*)/peak`` and
-``w·(A − A*)``, with ``peak`` the peak target radiance (:func:`fit.targets.peak_radiance`:
+``w·(A − A*)``, with ``peak`` the peak target radiance ([`fit.targets.peak_radiance`][fit.targets.peak_radiance]:
 the 99.5th percentile of the pixels' brightest channel) and ``w`` optional per-pixel
 (or per-pixel-and-channel) mask weights ≥ 0 (a pixel whose weights are all 0 is not
 rendered: a mask, or a random subset of the pixels for a cheaper fit). The loss is
@@ -32,14 +32,14 @@ rendered: a mask, or a random subset of the pixels for a cheaper fit). The loss 
     L = ½·(1/M)·Σ ρ(residual) + ½·λ·Σ_f ∫₀¹ (f̃''(s))² ds
 
 with M the number of image residuals (all pixels × 4 channels), ρ(r) = r² (``loss="l2"``)
-or a robust loss (``"huber"``, ``"cauchy"``: :mod:`fit.robust`), and the curvature prior
-of :mod:`fit.params` on the dimensionless q̃ = q·L̄/peak and κ̃ = κ·L̄ (L̄ the mean path
+or a robust loss (``"huber"``, ``"cauchy"``: `fit.robust`), and the curvature prior
+of [`fit.params`][fit.params] on the dimensionless q̃ = q·L̄/peak and κ̃ = κ·L̄ (L̄ the mean path
 length of the hit rays). ``smoothness`` is λ, or ``"auto"`` (the default): λ chosen by the
 Gauss–Newton evidence (``fit.evidence``, ``docs/fitting.md``). With a prior every knot is an
 unknown — knots that no ray sees follow their neighbours' straight line; with λ = 0 the
 knots that no training ray samples (less than ``min_knot_weight`` samples of hat weight,
-:func:`fit.sampling.sample_histogram`) are kept fixed at their start value instead
-(:attr:`FitProblem.free`).
+[`fit.sampling.sample_histogram`][fit.sampling.sample_histogram]) are kept fixed at their start value instead
+(`FitProblem.free`).
 
 ``noise``: the per-pixel standard deviation σ of the targets relative to the peak (a
 number, or an array ``(V, H, W)`` or ``(V, H, W, 4)`` for pixel-dependent noise such as
@@ -48,7 +48,7 @@ Pixel-dependent noise whitens the residuals: their weights are multiplied by σ�
 the geometric mean), so ``noise_sigma`` is σ̄ either way.
 
 ``quantisation``: the step Δ of integer-encoded targets in their own units (1/255 for
-8-bit linear screenshots, :attr:`fit.targets.Targets.step`), or None (float targets).
+8-bit linear screenshots, `fit.targets.Targets.step`), or None (float targets).
 Rounding to a step of Δ is noise of standard deviation Δ/√12 at least, so σ has the floor
 ``noise_floor = Δ/(√12·peak)`` (residual units): a given ``noise`` is raised to it
 (``noise_sigma = max(noise, noise_floor)``; per pixel for an array), and the evidence's
@@ -59,8 +59,7 @@ CT): ``volumes`` lists them (``volume`` is the first), ``view_volumes`` gives ea
 view's index into it and ``heldout_volumes`` each held-out view's. The volumes share their
 shape, spacing, origin and value range, so every view's rays and box are common and only
 the s grid a ray samples differs; the residuals, the histograms of sampled values and the
-visibility weights are those of every view in its own volume. :meth:`FitProblem.
-from_scene` builds it from a series scene (``dvr.io.scene``).
+visibility weights are those of every view in its own volume. [`FitProblem.from_scene`][fit.problem.FitProblem.from_scene] builds it from a series scene (``dvr.io.scene``).
 """
 
 from __future__ import annotations
@@ -98,7 +97,7 @@ KNOT_MATRICES = 6
 
 def check_knots_memory(func: str, param: str, knots: int) -> None:
     """Refuse, before anything is allocated, a knot count R whose 4R × 4R float64 matrices
-    (:data:`KNOT_MATRICES` of them) do not fit in the memory available now; the message
+    (`KNOT_MATRICES` of them) do not fit in the memory available now; the message
     says to use fewer knots."""
     from dvr.model.memory import check_memory
 
@@ -116,7 +115,7 @@ class FitProblem:
         cameras: training views; ``targets[i]`` is the image of ``cameras[i]``.
         targets: ``(V, H, W, 4)`` float32 RGBA training targets.
         knots: R, the number of TF knots to fit.
-        settings: the :class:`dvr.RenderSettings` of the renders (the scene's).
+        settings: the [`dvr.RenderSettings`][dvr.model.settings.RenderSettings] of the renders (the scene's).
         heldout: held-out views (not fitted) and their targets ``(K, H, W, 4)``.
         true_tf: the ground truth when known (synthetic study), for TF-error metrics.
         init_tf: a starting TF (``init="scene"``); None for the flat start.
@@ -127,6 +126,11 @@ class FitProblem:
         weights: optional mask weights ``(V, H, W)`` or ``(V, H, W, 4)``, ≥ 0 (alpha
             weight 0: targets without alpha).
         quantisation: the step of integer-encoded targets (their units), or None.
+        target_step: the step (fraction of the smallest spacing) and sample placement the
+            targets were rendered with when they share the fit's quadrature (dvr's own
+            renders at the fit's settings: the inverse crime), else None (real images,
+            another renderer or another step). The error bars then leave out the step's
+            bias (``fit.sandwich.fine_step_images``): the targets carry the same one.
         min_knot_weight: with λ = 0, a knot with less sampled hat weight than this is fixed.
         volumes: a volume series (``volumes[0]`` is ``volume``), or None: ``[volume]``.
         view_volumes: per training view, its index into ``volumes`` (None: all 0; required
@@ -153,6 +157,7 @@ class FitProblem:
     view_volumes: list | None = None
     heldout_volumes: list | None = None
     quantisation: float | None = None
+    target_step: float | None = None
 
     def __post_init__(self):
         f = "FitProblem"
@@ -376,7 +381,7 @@ class FitProblem:
     # -- rendering (NumPy level, for evaluation) --------------------------------------
     def render_views(self, tf: TransferFunction, cameras, volumes=None) -> np.ndarray:
         """Images ``(V, H, W, 4)`` float32 of ``cameras`` under ``tf``; ``volumes``: each
-        camera's index into :attr:`volumes` (default: the problem's own for
+        camera's index into `volumes` (default: the problem's own for
         ``self.cameras`` and ``self.heldout``; other cameras need it for a series)."""
         cams = list(cameras)
         if not cams:
@@ -405,7 +410,7 @@ class FitProblem:
         return np.stack(out).astype(np.float32)
 
     def visibility(self, tf: TransferFunction | None = None):
-        """``(weights, edges)`` of :func:`fit.sampling.visible_histogram` over the training
+        """``(weights, edges)`` of [`fit.sampling.visible_histogram`][fit.sampling.visible_histogram] over the training
         rays under ``tf`` (default the truth; cached for it)."""
         tf = self.true_tf if tf is None else tf
         if tf is None:
@@ -422,7 +427,7 @@ class FitProblem:
         return out
 
     def tf_error(self, tf: TransferFunction, identifiable=None) -> dict | None:
-        """:func:`fit.metrics.tf_error` of ``tf`` against the truth, weighted by what the
+        """[`fit.metrics.tf_error`][fit.metrics.tf_error] of ``tf`` against the truth, weighted by what the
         training images see under the truth (None without a truth)."""
         if self.true_tf is None:
             return None
@@ -430,7 +435,7 @@ class FitProblem:
         return tf_error(tf, self.true_tf, w, edges, identifiable)
 
     def sigma_distances(self, res) -> np.ndarray | None:
-        """:func:`fit.metrics.sigma_distances` of a fit ``res`` (``FitResult``) against the
+        """[`fit.metrics.sigma_distances`][fit.metrics.sigma_distances] of a fit ``res`` (``FitResult``) against the
         truth on the fit's knots (None without a truth or without uncertainties)."""
         if self.true_tf is None or res.uncertainty is None:
             return None
@@ -466,22 +471,21 @@ class FitProblem:
                    weights=None, heldout_elevation: float | None = None,
                    synthetic: "SyntheticTargets | None" = None,
                    encoding: str | None = None) -> "FitProblem":
-        """Build the problem of a :class:`dvr.io.Scene`.
+        """Build the problem of a [`dvr.io.Scene`][dvr.io.scene.Scene].
 
         ``targets``: None (synthetic: targets and held-out views rendered from the scene's
-        TF, which becomes ``true_tf``, by ``synthetic`` — :class:`fit.synthetic.
-        SyntheticTargets`: which renderer, step and added noise; default dvr itself at the
+        TF, which becomes ``true_tf``, by ``synthetic`` — [`fit.synthetic.SyntheticTargets`][fit.synthetic.SyntheticTargets]: which renderer, step and added noise; default dvr itself at the
         scene's settings; but a scene whose cameras name their ``image`` fits those), a
         directory of ``view_NNN.exr``/``.png``/… (one per camera; the last ``heldout`` of
-        them are held out, default 2; :func:`fit.targets.read_targets` with ``encoding``
-        and the scene's background), a :class:`fit.targets.Targets` or an array
+        them are held out, default 2; [`fit.targets.read_targets`][fit.targets.read_targets] with ``encoding``
+        and the scene's background), a [`fit.targets.Targets`][fit.targets.Targets] or an array
         ``(V, H, W, 4)``. Targets without alpha get alpha weight 0 (multiplied into
         ``weights``, the per-pixel weights of every camera), integer ones the
         ``quantisation`` of their step.
         ``views``: ``"scene"`` (the scene's cameras) or ``"fibonacci"`` (``n_views`` views
         on a Fibonacci sphere at the scene cameras' distance; synthetic only). ``heldout``
         (synthetic): extra orbit views (default 4) around the scene's cameras, see
-        :func:`heldout_cameras`. ``smoothness``, ``noise``, ``loss``: as the fields."""
+        [`heldout_cameras`][fit.targets.heldout_cameras]. ``smoothness``, ``noise``, ``loss``: as the fields."""
         f = "FitProblem.from_scene"
         if not hasattr(scene, "cameras") or not hasattr(scene, "volume"):
             raise bad(f, "scene", scene, "a dvr.io.Scene (a scene file is read by "
@@ -535,9 +539,10 @@ class FitProblem:
             ht = imgs[len(cams):] if ho else None
             if len(series) > 1:
                 common.update(view_volumes=cam_vol, heldout_volumes=ho_vol)
+            same = gen.renderer == "dvr" and gen.step_for(scene) == scene.settings.step
             return FitProblem(scene.volume, cams, tg, heldout=ho, heldout_targets=ht,
                               true_tf=scene.transfer, init_tf=scene.transfer, weights=weights,
-                              **common)
+                              target_step=scene.settings.step if same else None, **common)
         if isinstance(targets, (str, Path)):
             targets = read_targets(targets, len(cams), W, H, encoding=encoding,
                                    background=scene.settings.background)

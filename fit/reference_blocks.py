@@ -1,7 +1,7 @@
 """The ray blocks of a fit rendered by the pure-JAX reference: LM-JAX's block evaluator.
 
-:class:`ReferenceBlocks` has the three methods of :class:`fit.model.LocalBlocks`
-(``normal_blocks``, ``images``, ``jacobians``), so :class:`fit.model.DrjitModel` builds
+`ReferenceBlocks` has the three methods of [`fit.model.LocalBlocks`][fit.model.LocalBlocks]
+(``normal_blocks``, ``images``, ``jacobians``), so [`fit.model.DrjitModel`][fit.model.DrjitModel] builds
 the same compressed normal equations from it and LM-JAX runs the same linear algebra as
 LM on Dr.Jit — the comparison of the two measures the renderers alone.
 
@@ -97,7 +97,7 @@ class ReferenceBlocks:
         return out
 
     def normal_blocks(self, q, k, robust=None) -> list[NormalBlocks]:
-        """One :class:`fit.model.NormalBlocks` per block at ``(q, κ)``, in block order."""
+        """One [`fit.model.NormalBlocks`][fit.model.NormalBlocks] per block at ``(q, κ)``, in block order."""
         with blas_threads(1):
             return [NormalBlocks.of(img, Jq, Jk, self.target[a:a + m], self.weight[a:a + m],
                                     robust)

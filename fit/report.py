@@ -4,9 +4,9 @@
 
 - ``transfer.toml`` — the fitted transfer function as a ``[transfer]`` table
   (``TransferFunction.save``; every knot, the fixed unobserved ones included);
-- ``metrics.json`` — see :func:`evaluate` (solver, iterations, renderer calls, times,
+- ``metrics.json`` — see [`evaluate`][fit.report.evaluate] (solver, iterations, renderer calls, times,
   loss, PSNR/SSIM on training and held-out views, TF errors, the volume's raw
-  ``value_range``; with an uncertainty estimate the knot classes of :func:`knot_classes`
+  ``value_range``; with an uncertainty estimate the knot classes of [`knot_classes`][fit.report.knot_classes]
   — ``unknown``, ``zero_absorption``, ``zero_emission``, ``zero_level`` — and, with a
   known truth, the bands' ``calibration``);
 - ``fit_tf.png`` — recovered (and true) q per channel and κ over s, with the histogram
@@ -21,7 +21,7 @@
 - ``fitted/view_NNN.exr`` (and ``targets/view_NNN.exr`` for synthetic targets) — the
   HDR images, so a synthetic run's targets can be refitted with ``--targets``;
 - ``report.html`` — all of the above on one self-contained page
-  (:func:`fit.html_report.write_html`; ``dvr report RUN`` rebuilds it).
+  ([`fit.html_report.write_html`][fit.html_report.write_html]; ``dvr report RUN`` rebuilds it).
 """
 
 from __future__ import annotations
@@ -51,11 +51,15 @@ TF_NOTE = ("relative L2 error of the fitted q (R, G, B together) and κ against 
            "relative to the weighted RMS of the truth")
 
 
-UNCERTAINTY_NOTE = ("one-sigma values of every knot from the Gauss-Newton posterior "
-                    "(H/σ² + λ·M/σ²·LᵀL)⁻¹ at the fit (fit.evidence.posterior), σ the noise "
-                    "given or estimated from the residuals, λ the prior weight of the loss, "
-                    "M the residual count; a knot value whose sigma exceeds it is not "
-                    "identifiable, unless value and sigma are both below the zero level "
+UNCERTAINTY_NOTE = ("one-sigma values of every knot that include model error "
+                    "(fit.sandwich.model_error_sigma): the tile-clustered sandwich spread "
+                    "A⁻¹BA⁻¹ of the residuals (A = H/σ² + λ·M/σ²·LᵀL the Gauss-Newton "
+                    "posterior precision, B the meat of the per-tile scores), the prior's "
+                    "bias A⁻¹·λM/σ²·LᵀLθ̂, the step's Richardson bias and the knots' "
+                    "interpolation bias |Δ²θ̂|/12, added in quadrature; the Laplace "
+                    "width sqrt(diag A⁻¹) where no ray samples a knot; σ the noise given or estimated from the residuals, λ the prior "
+                    "weight, M the residual count; a knot value whose sigma exceeds it is "
+                    "not identifiable, unless value and sigma are both below the zero level "
                     "(fit.report.zero_levels): then it is indistinguishable from 0")
 
 
@@ -75,7 +79,7 @@ def zero_levels(noise: float, peak: float, diagonal: float) -> dict:
 
     ``noise`` σ: the targets' noise relative to the peak (the residual unit of the fit:
     given, or estimated from the residuals), ``peak``: the peak target radiance, ``D``:
-    the box diagonal (world units, :func:`box_diagonal`). Why: each knot's hat function is
+    the box diagonal (world units, [`box_diagonal`][fit.report.box_diagonal]). Why: each knot's hat function is
     at most 1, so moving one knot value by ε moves κ(s) (or q(s)) by at most ε at any s.
     Along a ray (length ≤ D) the optical depth then moves by at most ε·D, hence the
     transmittance and alpha by at most ε·D (``|e^{−a} − e^{−b}| ≤ |a − b|``) and the
@@ -92,7 +96,7 @@ def knot_classes(theta, uncertainty, levels: dict) -> dict:
 
     ``theta`` ``(R, 4)``: the fitted knot values (q_R, q_G, q_B, κ per row), physical
     units; ``uncertainty``: the posterior dict (``emission`` (R, 3), ``absorption`` (R,)
-    one-sigma values, ``fit.evidence.posterior``); ``levels``: :func:`zero_levels`. A
+    one-sigma values, ``fit.evidence.posterior``); ``levels``: [`zero_levels`][fit.report.zero_levels]. A
     value is *identifiable* when σ ≤ value (relative test), *zero* (indistinguishable
     from 0) when it is not but value and σ are both ≤ its level, *unknown* otherwise.
     Returns ``{"zero_absorption": (R,) bool, "zero_emission": (R, 3) bool, "unknown": (R,)
@@ -182,7 +186,7 @@ def per_view_metrics(images, targets) -> list:
 
 
 def evaluate(result) -> dict:
-    """Metrics of a :class:`fit.driver.FitResult` (renders the best TF once per view set).
+    """Metrics of a [`fit.driver.FitResult`][fit.driver.FitResult] (renders the best TF once per view set).
 
     Returns the metrics dict and keeps the rendered images in ``result.images``."""
     p = result.problem
@@ -289,7 +293,7 @@ def _check_uncertainty(func: str, unc, R: int):
 
 
 def plot_tf(path, problem, tf, true_tf=None, title: str = "", uncertainty=None) -> None:
-    """Write :func:`tf_figure` as a PNG to ``path`` (atomically)."""
+    """Write [`tf_figure`][fit.report.tf_figure] as a PNG to ``path`` (atomically)."""
     _save_fig(tf_figure(problem, tf, true_tf, title, uncertainty), path)
 
 
@@ -314,7 +318,7 @@ def tf_figure(problem, tf, true_tf=None, title: str = "", uncertainty=None):
     ``uncertainty`` (the ``metrics.json`` / ``FitResult.uncertainty`` dict: one-sigma
     values per knot, ``absorption`` (R,), ``emission`` (R, 3), ``identifiable`` (R,)
     bools, optionally ``unknown`` (R,), ``zero_absorption`` (R,), ``zero_emission``
-    (R, 3) and ``zero_level`` from :func:`knot_classes`, ``method``): the fitted curves
+    (R, 3) and ``zero_level`` from [`knot_classes`][fit.report.knot_classes], ``method``): the fitted curves
     get ±1σ bands (σ interpolated linearly between knots, like the TF; clipped at 0 and at
     the plot's range), and a small panel under each plot draws σ per knot on a log scale
     (the bands are often thinner than a line at plot scale), with the zero level
@@ -427,7 +431,7 @@ def _ranges(ks) -> str:
 def plot_loss(path, history, title: str = "") -> None:
     """Loss (log scale, black) and, when the run traced held-out views, their PSNR (dB,
     blue, right axis) against solver time (``seconds`` of each history entry: cumulative solver seconds, compilation
-    excluded, see :mod:`fit.driver`), with the iteration count on the top axis."""
+    excluded, see [`fit.driver`][fit.driver]), with the iteration count on the top axis."""
     plt = _plt()
     t = np.asarray([h["seconds"] for h in history], dtype=float)
     it = np.asarray([h["iteration"] for h in history], dtype=float)
@@ -541,7 +545,7 @@ def view_figure(target, fitted, title: str = ""):
 
 
 def view_png(target, fitted, title: str = "", path=None, dpi: int = 80) -> bytes:
-    """PNG bytes of :func:`view_figure` (about 990 × 270 pixels at the default 80 dpi,
+    """PNG bytes of [`view_figure`][fit.report.view_figure] (about 990 × 270 pixels at the default 80 dpi,
     whatever the view's resolution: matplotlib resamples it), also written to ``path``."""
     return _save_fig(view_figure(target, fitted, title), path, dpi=dpi)
 

@@ -1,5 +1,5 @@
 """``dvr report RUN_DIR``: rebuild a fit's ``report.html`` from its run folder
-(:func:`fit.html_report.write_html`); prints the page's path. Works on run folders of
+([`fit.html_report.write_html`][fit.html_report.write_html]); prints the page's path. Works on run folders of
 older versions (what ``metrics.json`` lacks is left out of the page). A ``metrics.json``
 whose entries have the wrong types is a one-line error naming the run folder (exit 2)."""
 

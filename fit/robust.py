@@ -14,7 +14,7 @@ the exact Jacobian ``∂r̃/∂θ = ψ'(r)·∂r/∂θ``:
     Cauchy:  ψ'(r) = r / (r̃·(1 + r²/c²))   (→ 1 as r → 0).
 
 So Gauss–Newton and Levenberg–Marquardt minimise the robust loss itself (no reweighting
-loop), and the same :meth:`RobustLoss.transform` serves the NumPy normal equations and the
+loop), and the same `RobustLoss.transform` serves the NumPy normal equations and the
 JAX residual functions (``xp`` = ``numpy`` or ``jax.numpy``).
 
 Example: c = 1, r = 3: Huber ρ = 5, r̃ = √5 ≈ 2.24, ψ' = 1/√5; Cauchy ρ = log 10 ≈ 2.30.

@@ -1,23 +1,23 @@
 """Solvers driven one iteration at a time: an abstract runner and one subclass per family.
 
-:class:`AbstractRunner` is what the driver (``fit.driver``) sees: ``step()`` advances one
-iteration and returns a :class:`Step` (the loss L of the problem and the iterate it was
+[`AbstractRunner`][fit.runners.AbstractRunner] is what the driver (``fit.driver``) sees: ``step()`` advances one
+iteration and returns a [`Step`][fit.runners.Step] (the loss L of the problem and the iterate it was
 measured at), ``state_arrays``/``restore_state`` move the solver's state to and from a
 checkpoint. Families:
 
-- :class:`OptxRunner` — an optimistix solver (``LevenbergMarquardt``, ``GaussNewton``,
+- [`OptxRunner`][fit.runners.OptxRunner] — an optimistix solver (``LevenbergMarquardt``, ``GaussNewton``,
   ``BFGS``) through its ``init``/``step``/``terminate``; least squares use the residual
-  vector of an :class:`fit.objectives.Objective`, BFGS a scalar loss;
-- :class:`AdamRunner` — Adam (Kingma & Ba 2015) on a scalar loss; it has no convergence
+  vector of an [`fit.objectives.Objective`][fit.objectives.Objective], BFGS a scalar loss;
+- [`AdamRunner`][fit.runners.AdamRunner] — Adam (Kingma & Ba 2015) on a scalar loss; it has no convergence
   test of its own (``stops_on_tolerance`` is False). Two set-ups: ``adam``, DiffDVR's
-  protocol (its colour parametrisation, :func:`solver_params`; L1 + 0.4 × colour
+  protocol (its colour parametrisation, [`solver_params`][fit.runners.solver_params]; L1 + 0.4 × colour
   smoothness; lr 0.8; 200 iterations; random start), and ``adam_tuned``, the best Adam we
   found (the problem's parametrisation and flat start like LM, the learning rate and loss
-  of :data:`ADAM_TUNED` chosen by ``bench/fit.py --tune-adam`` on another scene, 2000
+  of `ADAM_TUNED` chosen by ``bench/fit.py --tune-adam`` on another scene, 2000
   iterations unless a time budget ends it first).
 
-:func:`make_runner` builds the runner of a named solver (:data:`SOLVERS`). A new solver
-family is a new subclass here and an entry in :func:`make_runner`.
+[`make_runner`][fit.runners.make_runner] builds the runner of a named solver (`SOLVERS`). A new solver
+family is a new subclass here and an entry in [`make_runner`][fit.runners.make_runner].
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ class AbstractRunner(ABC):
 
     @abstractmethod
     def current_y(self) -> np.ndarray:
-        """The iterate the next :meth:`step` starts from (float64)."""
+        """The iterate the next [`step`][fit.runners.AbstractRunner.step] starts from (float64)."""
 
     @abstractmethod
     def state_arrays(self) -> list[np.ndarray]:
@@ -106,7 +106,7 @@ class AbstractRunner(ABC):
 
     @abstractmethod
     def restore_state(self, arrays: list[np.ndarray]) -> bool:
-        """Load :meth:`state_arrays` output; False when it does not fit this solver."""
+        """Load [`state_arrays`][fit.runners.AbstractRunner.state_arrays] output; False when it does not fit this solver."""
 
     def accepted_steps(self) -> int | None:
         return None
@@ -224,8 +224,7 @@ class AdamRunner(AbstractRunner):
 
 
 def solver_params(problem, solver: str):
-    """The parametrisation a solver moves: the problem's (:class:`fit.params.
-    Parametrisation`), or for ``adam`` DiffDVR's :class:`fit.params.ColourParametrisation`
+    """The parametrisation a solver moves: the problem's ([`fit.params.Parametrisation`][fit.params.Parametrisation]), or for ``adam`` DiffDVR's [`fit.params.ColourParametrisation`][fit.params.ColourParametrisation]
     with colour 1 at the targets' brightest RGB value."""
     if solver != "adam":
         return problem.params
@@ -242,17 +241,17 @@ def make_runner(problem, solver: str, z_fixed, y0, *, rtol: float, atol: float,
                 adam_loss: str | None = None, lm_tau: float | None = None,
                 lam: float = 0.0, robust=None,
                 evaluator=None, blocks_from: DrjitModel | None = None) -> AbstractRunner:
-    """The runner of ``solver`` (:data:`SOLVERS`) on ``problem`` from the iterate ``y0``,
+    """The runner of ``solver`` (`SOLVERS`) on ``problem`` from the iterate ``y0``,
     with the prior weight ``lam`` and the robust loss ``robust`` (None: least squares;
     both Adams have their own losses and ignore both).
 
-    LM (and LM-JAX) scale the residuals by :func:`fit.model.lm_gain` (``gain``: the value
+    LM (and LM-JAX) scale the residuals by [`fit.model.lm_gain`][fit.model.lm_gain] (``gain``: the value
     a checkpoint recorded, else calibrated here from the first Jacobian, which LM then
     reuses, with the damping ``lm_tau``); the linear solver is ``lineax.Normal(lineax.Cholesky())`` (on the M×P systems
     ~10× faster than QR, whose XLA CPU implementation was also 2.4× slower on the tiny
     compressed system). ``evaluator``: what renders the ray blocks of the compressed
-    models (:class:`fit.model.LocalBlocks` on Dr.Jit by default; LM-JAX's is a
-    :class:`fit.reference_blocks.ReferenceBlocks`; a ``fit.distributed.RayBlocks`` shards
+    models ([`fit.model.LocalBlocks`][fit.model.LocalBlocks] on Dr.Jit by default; LM-JAX's is a
+    `fit.reference_blocks.ReferenceBlocks`; a ``fit.distributed.RayBlocks`` shards
     them over Ray workers, and then also renders for BFGS, Adam and the ``full``/``bridge``
     Jacobians); ``blocks_from``: a model whose cached
     normal-equation sums (same robust loss) the new one may reuse."""

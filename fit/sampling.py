@@ -1,18 +1,18 @@
 """Where the training rays sample s, and how much of it the images can see.
 
-- :func:`sample_histogram` replays the marcher's step placement (``docs/theory.md`` §5.3:
+- [`sample_histogram`][fit.sampling.sample_histogram] replays the marcher's step placement (``docs/theory.md`` §5.3:
   boundaries ``b_0 = t_start``, ``b_i = min(t_start + (i − ξ)Δ, t_far)``, samples at the
   midpoints) over the rays that hit the box and bins the trilinear s values —
   geometry only, no transfer function; its knot weights decide which knots a fit without
   a prior can recover.
-- :func:`visible_histogram` weights every sample by what the images see of it, ``T·w``
+- [`visible_histogram`][fit.sampling.visible_histogram] weights every sample by what the images see of it, ``T·w``
   (path length times the transmittance in front of it, under a transfer function; a
   Dr.Jit pass, ``dvr.march.passes.visibility``): samples behind opaque material leave no
   trace in any image, so they carry no weight in the TF-error metric
   (``fit.metrics.tf_error``).
 
 For a volume series (``fit.problem``: every view sees one volume of several that share a
-box), :func:`series_sample_histogram` and :func:`series_visible_histogram` sum the two
+box), [`series_sample_histogram`][fit.sampling.series_sample_histogram] and [`series_visible_histogram`][fit.sampling.series_visible_histogram] sum the two
 over the views' volumes: each ray is sampled in the volume of its view.
 """
 
@@ -85,9 +85,9 @@ def _groups(volumes, ray_volume, rays):
 
 def series_sample_histogram(volumes, ray_volume, rays: Rays, step_length: float,
                             bins: int = HIST_BINS, knots: int | None = None):
-    """:func:`sample_histogram` of a series: ray i sampled in ``volumes[ray_volume[i]]``
+    """[`sample_histogram`][fit.sampling.sample_histogram] of a series: ray i sampled in ``volumes[ray_volume[i]]``
     (the volumes share one box), the counts and knot weights summed over the volumes. One
-    volume is exactly :func:`sample_histogram`."""
+    volume is exactly [`sample_histogram`][fit.sampling.sample_histogram]."""
     if len(volumes) == 1:
         return sample_histogram(volumes[0], rays, step_length, bins, knots)
     counts = np.zeros(bins, dtype=np.float64)
@@ -103,8 +103,8 @@ def series_sample_histogram(volumes, ray_volume, rays: Rays, step_length: float,
 
 def series_visible_histogram(volumes, ray_volume, tf, rays: Rays, settings,
                              bins: int = HIST_BINS):
-    """:func:`visible_histogram` of a series (ray i in ``volumes[ray_volume[i]]``), summed
-    over the volumes. One volume is exactly :func:`visible_histogram`."""
+    """[`visible_histogram`][fit.sampling.visible_histogram] of a series (ray i in ``volumes[ray_volume[i]]``), summed
+    over the volumes. One volume is exactly [`visible_histogram`][fit.sampling.visible_histogram]."""
     if len(volumes) == 1:
         return visible_histogram(volumes[0], tf, rays, settings, bins)
     w = np.zeros(int(bins), dtype=np.float64)

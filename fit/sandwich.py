@@ -20,7 +20,7 @@ in ``fit.evidence``), and their error has two parts, each estimated from the fit
 
   For independent residuals of variance σ², ``E[B] = σ²·H``; a misfit correlated within
   a tile adds its cross terms ``u_p u_{p'}ᵀ``, and noise that varies over the image is
-  counted where it is. Tiles are :data:`TILE_DIVISIONS` per image side (at least 2
+  counted where it is. Tiles are `TILE_DIVISIONS` per image side (at least 2
   pixels): a quadrature or box misfit is correlated over a few pixels, and enough tiles
   remain (256 per view) for a 4R × 4R meat of full rank.
 - **Bias** — of the prior, ``b_prior = A⁻¹·α·LᵀL·θ̂`` (how far the curvature penalty holds
@@ -31,7 +31,15 @@ in ``fit.evidence``), and their error has two parts, each estimated from the fit
   error of step Δ is ``e ≈ (4/3)·(img_{Δ/2}(θ̂) − img_Δ(θ̂))``, and the knots it moves
   (linearised: the Gauss–Newton step that would absorb it) are ``b_step = A⁻¹·β·Jᵀ(w²·e)``.
 
-Each knot's σ is ``sqrt(diag V + b_prior² + b_step²)``. A knot that no training ray
+- **Bias of the knots themselves** — R knots with linear interpolation cannot hold a
+  truth that curves between them. Fitted to images, the knots come out near the truth's
+  (weighted) L² projection onto the hat functions, whose nodal values differ from the
+  truth's own by about ``h²·f''/12`` (linear elements; h the knot spacing), and the
+  second difference of the fit measures ``h²·f''``: ``b_knots = |θ̂_{k−1} − 2θ̂_k +
+  θ̂_{k+1}|/12`` per quantity (0 at the end knots and for a truth that is linear between
+  knots).
+
+Each knot's σ is ``sqrt(diag V + b_prior² + b_step² + b_knots²)``. A knot that no training ray
 samples (``problem.observed`` false) gets at least its Laplace width ``sqrt(diag A⁻¹)``:
 there the prior alone sets it, and only the prior's width says how little is known.
 """
@@ -72,11 +80,12 @@ def fine_step_images(problem, q, k) -> np.ndarray | None:
     """RGBA ``(n_hit, 4)`` of the training rays that hit the box, at half the fit's step
     (the Richardson partner of the module docstring), in the order of the residuals; None
     for ``samples = "vtk"``, whose steps are those of the target renderer by construction
-    (there is no finer quadrature the targets could have)."""
+    (there is no finer quadrature the targets could have), and for targets rendered at the
+    fit's own step (``FitProblem.target_step``: the inverse crime shares the step's bias)."""
     from .model import SeriesRenderer
 
     st = problem.settings
-    if st.samples != "midpoints":
+    if st.samples != "midpoints" or getattr(problem, "target_step", None) == st.step:
         return None
     vols = getattr(problem, "volumes", None) or [problem.volume]
     vview = getattr(problem, "view_volumes", None) or [0] * len(problem.cameras)
@@ -107,9 +116,9 @@ def _tile_sum(tile, n_tiles: int, u) -> np.ndarray:
 def score_meat(problem, evaluator, q, k, robust=None, fine=None):
     """The meat ``B = Σ_t s_t s_tᵀ`` (4R × 4R float64, θ index 4k + c) at knot values
     ``(q (R, 3), κ (R,))`` from one Jacobian replay of every training block of
-    ``evaluator`` (:class:`fit.model.LocalBlocks` or a distributed one: blocks in the
+    ``evaluator`` ([`fit.model.LocalBlocks`][fit.model.LocalBlocks] or a distributed one: blocks in the
     global order of the hit rays), and the step's score ``Jᵀ(w²·e)`` (4R),
-    ``e = RICHARDSON·(fine − img)`` with ``fine`` from :func:`fine_step_images` (None
+    ``e = RICHARDSON·(fine − img)`` with ``fine`` from [`fine_step_images`][fit.sandwich.fine_step_images] (None
     without ``fine``): returns ``(B, score)``."""
     R = problem.knots
     rows = np.nonzero(problem.hit)[0]
@@ -141,20 +150,28 @@ def score_meat(problem, evaluator, q, k, robust=None, fine=None):
 def model_error_sigma(H, meat, LtL, alpha: float, beta: float, theta, step_score=None,
                       observed=None) -> tuple[np.ndarray, dict]:
     """The one-sigma values ``(4R,)`` of the module docstring, and their parts
-    ``{"laplace", "spread", "prior_bias", "step_bias"}`` (each ``(4R,)``). ``theta``: θ̂
-    (4R); ``step_score``: the second output of :func:`score_meat`, or None; ``observed``:
+    ``{"laplace", "spread", "prior_bias", "step_bias", "knot_bias"}`` (each ``(4R,)``,
+    θ laid out knot by knot, ``(q_R, q_G, q_B, κ)`` each). ``theta``: θ̂
+    (4R); ``step_score``: the second output of [`score_meat`][fit.sandwich.score_meat], or None; ``observed``:
     ``(R,)`` bool, the knots some training ray samples (None: all). Pseudo-inverse, so
     directions neither the data nor the prior see stay 0 (the caller marks them
     infinite)."""
     A = beta * H + alpha * LtL
     Ai = np.linalg.pinv(A, hermitian=True)
     th = np.asarray(theta, np.float64).ravel()
+    R = th.size // 4
+    knots = np.zeros((R, 4))
+    if R >= 3:
+        t4 = th.reshape(R, 4)
+        knots[1:-1] = np.abs(t4[:-2] - 2.0 * t4[1:-1] + t4[2:]) / 12.0
     parts = {"laplace": np.sqrt(np.maximum(np.diag(Ai), 0.0)),
+             "knot_bias": knots.ravel(),
              "spread": np.sqrt(np.maximum(np.diag(Ai @ (beta * beta * meat) @ Ai), 0.0)),
              "prior_bias": np.abs(Ai @ (alpha * (LtL @ th))),
              "step_bias": (np.zeros_like(th) if step_score is None
                            else np.abs(Ai @ (beta * np.asarray(step_score, np.float64))))}
-    sd = np.sqrt(parts["spread"] ** 2 + parts["prior_bias"] ** 2 + parts["step_bias"] ** 2)
+    sd = np.sqrt(parts["spread"] ** 2 + parts["prior_bias"] ** 2 + parts["step_bias"] ** 2
+                 + parts["knot_bias"] ** 2)
     if observed is not None:
         unseen = np.repeat(~np.asarray(observed, bool), 4)
         sd[unseen] = np.maximum(sd[unseen], parts["laplace"][unseen])

@@ -13,7 +13,7 @@ Cartesian product, in the order given), each into its own run folder
 - ``DIR/summary.png``: held-out PSNR and TF error per setting;
 - ``DIR/sweep.json``: the sweep itself (scene, grid, the fit options), written first.
 
-The grid keys are the ``dvr fit`` options that take a value (:func:`grid_keys`: ``knots``,
+The grid keys are the ``dvr fit`` options that take a value ([`grid_keys`][fit.sweep.grid_keys]: ``knots``,
 ``smoothness``, ``solver``, ``noise``, ``loss``, ``views``, ``n-views``, ``heldout``,
 ``max-steps``, ``init``, ``seed``, ``targets``, ``target-noise``, …; ``max_steps`` works
 too), each with a comma-separated list of values; everything after ``--fit`` (last on the
@@ -30,7 +30,7 @@ one after another in this process (Ray is not needed).
 keeps every finished run (its ``metrics.json``), resumes the interrupted ones from their
 checkpoint and runs the missing ones; a ``DIR`` that holds a different sweep is refused,
 and so is the same sweep after its scene file or volumes changed (``sweep.json`` records
-their hash, :func:`scene_fingerprint`), so that ``summary.csv`` never mixes two problems.
+their hash, [`scene_fingerprint`][fit.sweep.scene_fingerprint]), so that ``summary.csv`` never mixes two problems.
 
 **Ctrl-C** (or SIGTERM/SIGHUP) during a sequential sweep stops the current fit as
 ``dvr fit`` does (its best result written) and then the sweep: the summary is written with
@@ -164,7 +164,7 @@ def scene_fingerprint(scene_path) -> str:
 
 
 def plan(scene, grid_items, out, fit_args=()) -> SweepPlan:
-    """Check a sweep before any work: the scene exists, the grid (:func:`parse_grid`),
+    """Check a sweep before any work: the scene exists, the grid ([`parse_grid`][fit.sweep.parse_grid]),
     the fit options (no grid key, no ``--out``/``--resume``/``--workers``), and every
     combination as a ``dvr fit`` command line; ``out`` is a folder that holds no other
     sweep."""
@@ -362,7 +362,7 @@ def summary_figure(rows: list):
 
 def run_sweep(p: SweepPlan, workers: int | None = None, address: str | None = None,
               log=None) -> list:
-    """Run the fits of a :class:`SweepPlan` (module docstring) and write the summary;
+    """Run the fits of a [`SweepPlan`][fit.sweep.SweepPlan] (module docstring) and write the summary;
     returns the rows. ``workers``/``address``: Ray tasks (at most ``workers`` at once;
     without ``workers`` on a cluster: one per CPU); neither: one after another here.
     ``log(text)`` gets one line per finished fit."""

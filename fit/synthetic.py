@@ -1,14 +1,14 @@
 """Synthetic targets from a scene's own transfer function — including ones dvr did not render.
 
 A fit checked only on targets that dvr rendered itself, with the same rays, step and knots,
-proves little. :class:`SyntheticTargets` renders the views of a scene with
+proves little. [`SyntheticTargets`][fit.synthetic.SyntheticTargets] renders the views of a scene with
 
 - ``renderer="dvr"``: the Dr.Jit renderer at the scene's settings (the inverse crime), or
 - ``renderer="reference"``: the independent pure-JAX reference (``dvr.verify.reference``)
   in float64 at a finer step (default a fifth of the scene's), without jitter —
 
 and adds Gaussian noise of standard deviation ``noise`` relative to the peak radiance
-(:func:`fit.targets.peak_radiance` of the clean images, the fit's unit):
+([`fit.targets.peak_radiance`][fit.targets.peak_radiance] of the clean images, the fit's unit):
 ``RGB += noise·peak·N(0, 1)``, ``A += noise·N(0, 1)`` (the fit's residual units, so a fit
 told ``noise`` sees residuals of standard deviation ``noise`` where it is right), drawn from
 ``seed``. The truth's knot count is the scene's (``[transfer] knots``), which need not be
@@ -91,7 +91,7 @@ class SyntheticTargets:
         return np.stack(imgs).astype(np.float32)
 
     def render(self, scene, cameras, volumes=None) -> np.ndarray:
-        """The targets ``(V, H, W, 4)`` float32 of ``cameras``: :meth:`clean` plus noise
+        """The targets ``(V, H, W, 4)`` float32 of ``cameras``: [`clean`][fit.synthetic.SyntheticTargets.clean] plus noise
         (``volumes`` as there)."""
         img = self.clean(scene, cameras, volumes).astype(np.float64)
         if self.noise > 0:

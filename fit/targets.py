@@ -1,22 +1,22 @@
 """Target images of a fit, and the views fits use beyond a scene's own.
 
-- :func:`read_targets` reads the target views of a directory (``view_000.exr,
+- [`read_targets`][fit.targets.read_targets] reads the target views of a directory (``view_000.exr,
   view_001.exr, …``, or ``view_NNN.png``/``.jpg``/``.jpeg``/``.tif``/``.tiff``: one
   format per directory, one file per camera in camera order) or a list of files (a
-  scene's ``[[camera]] image``) into :class:`Targets`, checking everything before any
+  scene's ``[[camera]] image``) into [`Targets`][fit.targets.Targets], checking everything before any
   rendering work: the file count, missing and unreadable files, the image size, the
-  channels and finite values; :func:`load_targets` is its image stack;
-- integer images (8/16 bit, :func:`dvr.io.screenshots.read_screenshot`) are linear values
+  channels and finite values; [`load_targets`][fit.targets.load_targets] is its image stack;
+- integer images (8/16 bit, [`dvr.io.screenshots.read_screenshot`][dvr.io.screenshots.read_screenshot]) are linear values
   in [0, 1] (``encoding="linear"``, the default: VTK/ParaView/Slicer write the framebuffer
   without gamma) or sRGB-decoded ones (``"srgb"``); without alpha (RGB, grey, or RGBA
   opaque everywhere) the alpha channel of the target is 0 and never used: its residual
   weight is 0 and the RGB residual alone is fitted against the scene's background
   (dvr's pixel is already ``C + T·background``). A screenshot whose border colour differs
   from that background warns, naming both colours;
-- :func:`mask_weights` turns ``--mask`` images and ``--mask-rect`` rectangles into
+- [`mask_weights`][fit.targets.mask_weights] turns ``--mask`` images and ``--mask-rect`` rectangles into
   per-pixel weights (0 = ignored: overlays such as orientation axes and colour legends);
-- :func:`check_images` validates an array stack;
-- :func:`heldout_cameras` (an orbit at another elevation) and :func:`fibonacci_views`
+- [`check_images`][fit.targets.check_images] validates an array stack;
+- [`heldout_cameras`][fit.targets.heldout_cameras] (an orbit at another elevation) and [`fibonacci_views`][fit.targets.fibonacci_views]
   (the DiffDVR training layout) make views around a scene's cameras.
 """
 
@@ -50,7 +50,7 @@ BACKGROUND_TOLERANCE = 0.02
 
 def peak_radiance(images) -> float:
     """The peak radiance of target images ``(..., H, W, 3|4)``: the
-    :data:`PEAK_PERCENTILE`-th percentile of every pixel's largest RGB value — the unit of
+    `PEAK_PERCENTILE`-th percentile of every pixel's largest RGB value — the unit of
     the fit's residuals and of noise levels. A percentile, not the maximum, so that a few
     hot pixels (up to 0.5 % of them) do not set it; 1 for a black image."""
     a = np.asarray(images, dtype=np.float64)[..., :3].max(axis=-1).ravel()
@@ -68,7 +68,7 @@ def _suffix_list() -> str:
 def target_files(directory, n_views: int) -> list[Path]:
     """The target files ``view_000.<ext> … view_{n−1}.<ext>`` of ``directory``, checked:
     the directory exists, holds exactly ``n_views`` files named ``view_NNN.<ext>`` of one
-    format (:data:`TARGET_FORMATS`; ``.jpg`` and ``.jpeg`` are one; beside EXR files other
+    format (`TARGET_FORMATS`; ``.jpg`` and ``.jpeg`` are one; beside EXR files other
     formats are previews and ignored, as ``dvr render`` writes them) and each of them exists
     (else ``FileNotFoundError``/``ValueError`` naming what is wrong)."""
     f = "load_targets"
@@ -122,7 +122,7 @@ ALPHA_RANGE = (-0.5, 1.5)
 def check_images(func: str, param: str, images, n_views: int, height: int, width: int,
                   names=None) -> np.ndarray:
     """Validate a stack of RGBA targets: count, size, channels, finite values, RGB within
-    ±:data:`MAX_TARGET` and alpha within :data:`ALPHA_RANGE`."""
+    ±`MAX_TARGET` and alpha within `ALPHA_RANGE`."""
     imgs = list(images)
     if len(imgs) != n_views:
         raise bad(func, param, f"{len(imgs)} images", f"{n_views} images, one per camera in camera order")
@@ -159,7 +159,7 @@ def check_images(func: str, param: str, images, n_views: int, height: int, width
 
 @dataclass
 class Targets:
-    """Target views read from files (:func:`read_targets`).
+    """Target views read from files ([`read_targets`][fit.targets.read_targets]).
 
     Attributes:
         images: ``(V, H, W, 4)`` float32: RGB (linear radiance) and alpha; the alpha of a
@@ -194,16 +194,16 @@ def _color(c) -> str:
 
 def read_targets(source, n_views: int, width: int, height: int, *, encoding: str | None = None,
                  background=None, func: str = "load_targets", param: str = "directory") -> Targets:
-    """Read and validate target views: ``source`` a directory (:func:`target_files`) or a
+    """Read and validate target views: ``source`` a directory ([`target_files`][fit.targets.target_files]) or a
     list of ``n_views`` files (one per camera, in camera order; one format).
 
     EXR files are RGBA radiance (``encoding`` None or ``"linear"``); PNG/JPEG/TIFF are
-    integer images decoded by :func:`dvr.io.screenshots.read_screenshot` with
+    integer images decoded by [`dvr.io.screenshots.read_screenshot`][dvr.io.screenshots.read_screenshot] with
     ``encoding`` (default ``"linear"``). An image without alpha gets alpha 0 (unused,
-    :meth:`Targets.weights`); one with straight alpha A becomes ``RGB·A + (1 − A)·bg`` and
+    [`Targets.weights`][fit.targets.Targets.weights]); one with straight alpha A becomes ``RGB·A + (1 − A)·bg`` and
     A (the PNG composited over the scene's ``background`` bg, dvr's pixel). Without alpha
-    a border colour (:meth:`~dvr.io.screenshots.Screenshot.border_color`) further than
-    :data:`BACKGROUND_TOLERANCE` from ``background`` (when given) warns, naming both.
+    a border colour ([`border_color`][dvr.io.screenshots.Screenshot.border_color]) further than
+    `BACKGROUND_TOLERANCE` from ``background`` (when given) warns, naming both.
     Every error names the file and ``param``."""
     from dvr.io.screenshots import ENCODINGS, read_screenshot
 
@@ -279,7 +279,7 @@ def read_targets(source, n_views: int, width: int, height: int, *, encoding: str
 
 
 def load_targets(directory, cameras, width: int, height: int, **kw) -> np.ndarray:
-    """The image stack ``(V, H, W, 4)`` float32 of :func:`read_targets` for ``cameras``
+    """The image stack ``(V, H, W, 4)`` float32 of [`read_targets`][fit.targets.read_targets] for ``cameras``
     (``kw``: ``encoding``, ``background``)."""
     return read_targets(directory, len(cameras), width, height, **kw).images
 
@@ -328,7 +328,7 @@ def mask_weights(n_views: int, width: int, height: int, mask=None, rects=(),
 
     ``mask``: one image file for every view, or a directory of ``mask_000.png …`` (one
     per view); a pixel is used where the mask is non-zero (in any channel). ``rects``:
-    ``"view:x0,y0,x1,y1"`` strings (:func:`parse_mask_rect`) whose pixels are ignored;
+    ``"view:x0,y0,x1,y1"`` strings ([`parse_mask_rect`][fit.targets.parse_mask_rect]) whose pixels are ignored;
     they must lie inside the image and name an existing view."""
     if mask is None and not rects:
         return None

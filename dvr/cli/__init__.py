@@ -103,7 +103,7 @@ def main(argv=None) -> int:
 
 def _run(mod, name: str, args) -> int:
     """``mod.run(args)`` with bad input as a one-line message (2) and Ctrl-C as 130
-    (SIGTERM 143, SIGHUP 129: :attr:`dvr.interrupts.Sigint.status`)."""
+    (SIGTERM 143, SIGHUP 129: [`dvr.interrupts.Sigint.status`][dvr.interrupts.Sigint.status])."""
     from ..interrupts import is_interrupt, sigint_policy
 
     with sigint_policy() as sig:

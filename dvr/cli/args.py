@@ -1,6 +1,6 @@
 """Argument helpers shared by the ``dvr`` subcommands: checks that name the flag, the
 value given and what is valid (``dvr.errors.bad``), the output-folder check
-(:func:`writable_dir`, :func:`writable_file`, from :mod:`dvr.io.rundir`, which ``dvr fit``
+([`writable_dir`][dvr.io.rundir.writable_dir], [`writable_file`][dvr.io.rundir.writable_file], from [`dvr.io.rundir`][dvr.io.rundir], which ``dvr fit``
 uses too) and the help
 formatter that shows every default."""
 

@@ -1,8 +1,8 @@
 """``dvr crosscheck SCENE --out DIR``: a scene rendered by dvr and by a peer renderer,
 compared. ``--renderer mitsuba`` (default): Mitsuba 3 Monte Carlo, compared statistically
-(:func:`dvr.verify.crosscheck.crosscheck`); ``--renderer vtk``: VTK's GPU or CPU ray
+([`dvr.verify.crosscheck.crosscheck`][dvr.verify.crosscheck.crosscheck]); ``--renderer vtk``: VTK's GPU or CPU ray
 caster at matched conventions, compared by PSNR per view
-(:func:`dvr.verify.vtk_crosscheck.crosscheck_vtk`). Writes ``DIR/report.html`` (the
+([`dvr.verify.vtk_crosscheck.crosscheck_vtk`][dvr.verify.vtk_crosscheck.crosscheck_vtk]). Writes ``DIR/report.html`` (the
 comparison on one page) among its files and prints its path; exit status 0 when the
 check passes, 1 when it fails, 2 for bad options."""
 

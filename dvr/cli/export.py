@@ -2,16 +2,17 @@
 transfer function for ParaView and 3D Slicer.
 
 Reads ``RUN/transfer.toml`` (the fitted knots) and ``RUN/metrics.json`` (the fit's
-identifiability flags per knot, ``uncertainty.identifiable``, and the scene it ran on,
-``cli_options.scene``), and writes, atomically:
+one-sigma values per knot, ``uncertainty``, and the scene it ran on, ``cli_options.scene``),
+and writes, atomically:
 
-- ``--paraview FILE.json`` — a ParaView preset (:func:`dvr.io.presets.write_paraview`):
-  colours at emission scale 1 from the visible, identifiable knots only, opacities per
+- ``--paraview FILE.json`` — a ParaView preset ([`dvr.io.presets.write_paraview`][dvr.io.presets.write_paraview]):
+  colours at emission scale 1 only from the visible knots whose colour the fit knows
+  ([`dvr.io.presets.known_colours`][dvr.io.presets.known_colours]), opacities per
   ``--unit-distance``, x positions the raw data values of ``--value-range``;
-- ``--slicer FILE.vp`` — a 3D Slicer volume property (:func:`dvr.io.slicer.write_vp`),
+- ``--slicer FILE.vp`` — a 3D Slicer volume property ([`dvr.io.slicer.write_vp`][dvr.io.slicer.write_vp]),
   opacities per 1 world unit (Slicer's fixed unit distance);
 - ``--csv FILE.csv`` — the knots as they are, ``s,q_r,q_g,q_b,kappa`` (lossless,
-  :func:`dvr.io.presets.write_csv`).
+  [`dvr.io.presets.write_csv`][dvr.io.presets.write_csv]).
 
 ``--value-range`` defaults to the scene volume's value range (its ``[volume] range``,
 else the data's min..max) and ``--unit-distance`` to its smallest voxel spacing; the scene
@@ -71,18 +72,27 @@ def _run_files(run) -> tuple[Path, dict]:
     return d / "transfer.toml", m
 
 
-def _identifiable(m: dict, R: int):
-    """The (R,) identifiability flags of metrics.json, or None when the fit has none."""
+def _identifiable(m: dict, tf):
+    """The (R,) flags of the knots whose colour and opacity the fit knows
+    ([`dvr.io.presets.known_colours`][dvr.io.presets.known_colours] of the run's one-sigma values), or None when the
+    run has no error bars; a metrics.json with flags and no sigmas uses its flags."""
     import numpy as np
 
-    flags = (m.get("uncertainty") or {}).get("identifiable")
+    from ..io.presets import known_colours
+
+    R = tf.knots
+    unc = m.get("uncertainty") or {}
+    flags = unc.get("identifiable")
     if flags is None:
         return None
     a = np.asarray(flags)
     if a.shape != (R,) or a.dtype != bool:
         raise bad(_F, "RUN", "metrics.json uncertainty.identifiable",
                   f"{R} booleans, one per knot of transfer.toml")
-    return a
+    try:
+        return known_colours(tf, unc["absorption"], unc["emission"])
+    except (KeyError, TypeError, ValueError):
+        return a
 
 
 def _scene_volume(run: Path, m: dict, need: str):
@@ -131,7 +141,7 @@ def run(args) -> int:
                       FileExistsError)
     toml, m = _run_files(args.run)
     tf = load_transfer(toml)
-    ident = _identifiable(m, tf.knots)
+    ident = _identifiable(m, tf)
     if vr is None or u is None:
         vol = _scene_volume(Path(args.run), m, "--value-range" if vr is None else "--unit-distance")
         vr = tuple(vol.value_range) if vr is None else vr

@@ -1,5 +1,5 @@
 """``dvr gradcheck SCENE``: Dr.Jit images and gradients against the JAX reference and
-float64 finite differences (:func:`dvr.verify.gradcheck.gradcheck`); prints the table and
+float64 finite differences ([`dvr.verify.gradcheck.gradcheck`][dvr.verify.gradcheck.gradcheck]); prints the table and
 exits with status 1 when a row fails."""
 
 from __future__ import annotations

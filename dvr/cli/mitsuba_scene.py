@@ -1,5 +1,5 @@
 """``dvr mitsuba-scene SCENE --out DIR``: the scene as Mitsuba 3 XML scenes and ``.vol``
-grids (:func:`dvr.verify.mitsuba.write_mitsuba_scene`); prints each file written."""
+grids ([`dvr.verify.mitsuba.write_mitsuba_scene`][dvr.verify.mitsuba.write_mitsuba_scene]); prints each file written."""
 
 from __future__ import annotations
 

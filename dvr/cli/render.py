@@ -129,7 +129,7 @@ _KEPT_BYTES_PER_PIXEL = 16 + 3
 def check_limits(scene, mode: str) -> None:
     """Before any rendering: the images of all views, kept until they are written, and
     the rays of the largest view must fit in the memory available
-    (:func:`dvr.model.check_ray_memory`); and no ray may take more than the settings'
+    (`dvr.model.check_ray_memory`); and no ray may take more than the settings'
     ``max_steps_per_ray`` steps (the EA renderer checks that itself; the other modes
     march the same rays, checked here)."""
     from ..model import Rays

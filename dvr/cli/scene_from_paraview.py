@@ -1,6 +1,6 @@
 """``dvr scene-from-paraview STATE.pvsm --volume FILE --out SCENE.toml``: a dvr scene with
 the cameras, image size, background and transfer function of a ParaView state
-(:func:`dvr.io.paraview_state.scene_doc_from_paraview`), ``--camera FILE.pvcc`` adding
+([`dvr.io.paraview_state.scene_doc_from_paraview`][dvr.io.paraview_state.scene_doc_from_paraview]), ``--camera FILE.pvcc`` adding
 the cameras of ParaView camera files. The scene is checked (it must load) and written
 atomically; prints its path, and warns when the view shows the orientation axes (an
 overlay to mask in ``dvr fit``)."""

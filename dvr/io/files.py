@@ -2,8 +2,8 @@
 
 Every writer of dvr writes a temporary file next to the target and renames it onto the
 target only after the whole file has been written and flushed to disk, so a reader never
-sees a half-written file and a failed write leaves nothing behind (:func:`atomic_path`,
-:func:`atomic_write_bytes`).
+sees a half-written file and a failed write leaves nothing behind ([`atomic_path`][dvr.io.files.atomic_path],
+[`atomic_write_bytes`][dvr.io.files.atomic_write_bytes]).
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ def atomic_path(path):
 
 def atomic_write_bytes(path, data) -> None:
     """Write ``data`` (``bytes``, ``bytearray`` or ``memoryview``) to ``path`` atomically
-    (see :func:`atomic_path`); parent directories are created."""
+    (see [`atomic_path`][dvr.io.files.atomic_path]); parent directories are created."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise bad("atomic_write_bytes", "data", data, "bytes, bytearray or memoryview", TypeError)
     with atomic_path(path) as tmp:

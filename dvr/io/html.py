@@ -2,8 +2,8 @@
 
 The fit report (``fit.html_report``) and the Mitsuba cross-check (``dvr.verify.crosscheck``)
 write their pages with these helpers. A page is built from small HTML strings
-(:func:`table`, :func:`figure`, :func:`section`) and written by :func:`write_page`
-(atomically). :data:`SORT_JS` makes every ``<table class="sortable">`` sortable by a click
+([`table`][dvr.io.html.table], [`figure`][dvr.io.html.figure], [`section`][dvr.io.html.section]) and written by [`write_page`][dvr.io.html.write_page]
+(atomically). `SORT_JS` makes every ``<table class="sortable">`` sortable by a click
 on a column header (numbers numerically, the rest as text; a second click reverses);
 it is a few lines of inline JavaScript, no library. Nothing on a page refers to another
 file or host, so it opens the same from disk, a mail attachment or a web server.
@@ -74,8 +74,8 @@ def fmt(x, digits: int = 4) -> str:
 
 def table(rows, header=None, *, sortable: bool = False, cls: str = "", raw: bool = False) -> str:
     """An HTML table. ``rows``: sequences of cells; ``header``: column names. Cells are
-    escaped text unless ``raw`` (then they are HTML, e.g. an :func:`img`). A cell given as
-    ``(html_text, sort_key)`` gets ``data-sort`` for :data:`SORT_JS`. ``sortable`` adds
+    escaped text unless ``raw`` (then they are HTML, e.g. an [`img`][dvr.io.html.img]). A cell given as
+    ``(html_text, sort_key)`` gets ``data-sort`` for `SORT_JS`. ``sortable`` adds
     the class the script looks for."""
     classes = " ".join(c for c in (cls, "sortable" if sortable else "") if c)
     out = [f'<table class="{classes}">' if classes else "<table>"]
@@ -164,7 +164,7 @@ details summary { cursor: pointer; color: #37474f; }
 
 def page(title: str, body: str, *, subtitle: str = "", script: str = SORT_JS) -> str:
     """A whole HTML document: ``title`` (escaped) in the header and ``<title>``, ``body``
-    (HTML) in ``<main>``, the stylesheet inline and ``script`` (default :data:`SORT_JS`)
+    (HTML) in ``<main>``, the stylesheet inline and ``script`` (default `SORT_JS`)
     at the end of the body."""
     sub = f"<p>{esc(subtitle)}</p>" if subtitle else ""
     js = f"<script>{script}</script>" if script else ""

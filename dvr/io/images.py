@@ -2,7 +2,7 @@
 
 Images are arrays ``(H, W, C)``, row 0 at the top, channels R, G, B(, A); HDR images are
 float32 in linear radiance units (whatever the renderer produced, no tone mapping). Every
-writer is atomic (:mod:`dvr.io.files`).
+writer is atomic ([`dvr.io.files`][dvr.io.files]).
 """
 
 from __future__ import annotations
@@ -121,11 +121,11 @@ def read_exr(path) -> np.ndarray:
     """Read an OpenEXR file (first part) as a float32 image ``(H, W, 4)`` (R, G, B, A) or
     ``(H, W, 3)`` (R, G, B, when it has no alpha).
 
-    Channels are taken by name (:func:`_rgba_names`: ``R``/``r``, …, or ``layer.R``;
+    Channels are taken by name (`_rgba_names`: ``R``/``r``, …, or ``layer.R``;
     a depth ``Z`` or other layers are not read), never by their sorted order. A missing
     file raises ``FileNotFoundError``; a corrupt or non-EXR file, one without R, G, B by
     name (naming the channels it has), or channels of different resolutions ``ValueError``
-    (:func:`read_exr_channels` reads every channel).
+    ([`read_exr_channels`][dvr.io.images.read_exr_channels] reads every channel).
     """
     f = "read_exr"
     chans = _open_exr(f, path)
@@ -169,7 +169,7 @@ def tonemap(rgba, exposure: float = 1.0) -> np.ndarray:
 
     ``rgba``: float array ``(H, W, 3)``, ``(H, W, 4)`` or ``(H, W)`` (gray), finite.
     Colour: ``round(255 · srgb(clip(c · exposure, 0, 1)))`` with the IEC 61966-2-1 curve
-    (:func:`srgb_encode`), so 0 → 0, 1 → 255, 0.5 → 188. Alpha (channel 3) is not exposed
+    ([`srgb_encode`][dvr.io.images.srgb_encode]), so 0 → 0, 1 → 255, 0.5 → 188. Alpha (channel 3) is not exposed
     or gamma-encoded: ``round(255 · clip(a, 0, 1))``. RGB values are written as given (no
     un-premultiplication). ``exposure``: finite, > 0. Returns uint8 of the input's shape.
     """
@@ -196,8 +196,8 @@ def write_png(path, image, exposure: float | None = None) -> None:
     """Write an 8-bit PNG (via Pillow), atomically.
 
     ``image``: uint8 ``(H, W)``, ``(H, W, 3)`` or ``(H, W, 4)``, written as is (gray, RGB,
-    RGBA); or a float array of those shapes, tone-mapped with :func:`tonemap` at
-    ``exposure`` (``None``: :func:`auto_exposure`). ``exposure`` must be ``None`` for uint8.
+    RGBA); or a float array of those shapes, tone-mapped with [`tonemap`][dvr.io.images.tonemap] at
+    ``exposure`` (``None``: [`auto_exposure`][dvr.io.images.auto_exposure]). ``exposure`` must be ``None`` for uint8.
     """
     from PIL import Image
 

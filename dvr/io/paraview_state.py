@@ -6,26 +6,28 @@ Both are XML written by ParaView's server manager: proxies
 ``<Property name="CameraPosition" …><Element index="0" value="…"/>…</Property>``, a property
 that refers to another proxy holding ``<Proxy value="N"/>``.
 
-- :func:`read_paraview_state` reads a ``.pvsm``: every render view (``group="views"``,
-  ``type="RenderView"``) gives a :class:`ParaViewCamera` (``CameraPosition``,
+- [`read_paraview_state`][dvr.io.paraview_state.read_paraview_state] reads a ``.pvsm``: every render view (``group="views"``,
+  ``type="RenderView"``) gives a [`ParaViewCamera`][dvr.io.paraview_state.ParaViewCamera] (``CameraPosition``,
   ``CameraFocalPoint``, ``CameraViewUp``, ``CameraViewAngle``, ``CameraParallelProjection``,
   ``CameraParallelScale``, ``ViewSize``); the first view's ``Background`` and its visible
   representation shown as ``Volume`` give the ``ScalarOpacityUnitDistance``, the sample
   distance where the state has one (``SampleDistance`` with ``AutoAdjustSampleDistances``
   off), the colour lookup table's ``RGBPoints`` and ``ColorSpace`` and the opacity
   function's ``Points`` and ``ScalarRangeInitialized``;
-- :func:`read_paraview_camera` reads a ``.pvcc`` (``<PVCameraConfiguration>`` holding one
-  ``RenderView`` proxy with the same ``Camera*`` properties).
+- [`read_paraview_camera`][dvr.io.paraview_state.read_paraview_camera] reads a ``.pvcc`` (``<PVCameraConfiguration>`` holding one
+  ``RenderView`` proxy with the same ``Camera*`` properties); [`write_paraview_camera`][dvr.io.paraview_state.write_paraview_camera]
+  writes a [`dvr.Camera`][dvr.model.camera.Camera] as one (ParaView: *Adjust Camera ▸ Load*), so a view dvr
+  rendered can be reproduced in ParaView.
 
 **Cameras.** ParaView's camera is VTK's: ``CameraViewAngle`` is the vertical field of view
 in degrees (dvr's ``fov``), ``CameraParallelScale`` half the height of the view in world
 units (dvr's orthographic ``height = 2·ParallelScale``), ``ViewSize`` = [width, height] in
-pixels. :meth:`ParaViewCamera.to_camera` makes the :class:`dvr.Camera`.
+pixels. [`ParaViewCamera.to_camera`][dvr.io.paraview_state.ParaViewCamera.to_camera] makes the [`dvr.Camera`][dvr.model.camera.Camera].
 
-**Transfer function.** :meth:`ParaViewState.preset` is the state's lookup table and opacity
+**Transfer function.** [`ParaViewState.preset`][dvr.io.paraview_state.ParaViewState.preset] is the state's lookup table and opacity
 function as a ParaView preset (``RGBPoints``, ``Points``, ``ColorSpace``) with
 ``dvrUnitDistance`` = ``ScalarOpacityUnitDistance``, which
-:func:`dvr.io.presets.from_paraview` bakes (κ = −ln(1 − α)/u, q = c·κ). The value range is
+[`dvr.io.presets.from_paraview`][dvr.io.presets.from_paraview] bakes (κ = −ln(1 − α)/u, q = c·κ). The value range is
 the lookup table's ``[x_0, x_last]`` of ``RGBPoints``; an opacity function whose
 ``ScalarRangeInitialized`` is 0 has not been fitted to the data yet and is rescaled from
 its own range onto it, as ParaView does when it first shows the volume.
@@ -44,6 +46,7 @@ from ..errors import bad
 from ..model import Camera, TransferFunction
 
 __all__ = ["ParaViewCamera", "ParaViewState", "read_paraview_state", "read_paraview_camera",
+           "write_paraview_camera",
            "scene_doc_from_paraview", "DEFAULT_STEP",
            "COLOR_SPACES"]
 
@@ -74,7 +77,7 @@ class ParaViewCamera:
     view_size: tuple | None = None
 
     def to_camera(self, width: int, height: int) -> Camera:
-        """The :class:`dvr.Camera` of this view at ``width × height`` pixels: eye =
+        """The [`dvr.Camera`][dvr.model.camera.Camera] of this view at ``width × height`` pixels: eye =
         position, target = focal point, up = view up, pinhole ``fov = view_angle`` or
         orthographic ``height = 2·parallel_scale``."""
         if self.parallel_projection:
@@ -100,7 +103,7 @@ class ParaViewState:
     """What a dvr scene needs from a ParaView state (module docstring).
 
     Attributes:
-        cameras: one :class:`ParaViewCamera` per render view, in file order.
+        cameras: one [`ParaViewCamera`][dvr.io.paraview_state.ParaViewCamera] per render view, in file order.
         background: ``(3,)`` RGB of the first view's ``Background`` in [0, 1].
         rgb_points: flat ``[x, r, g, b, …]`` of the lookup table (raw data values x).
         color_space: preset colour-space name (``"RGB"``, ``"HSV"``, ``"Lab"``,
@@ -133,7 +136,7 @@ class ParaViewState:
 
     def preset(self) -> dict:
         """The lookup table and opacity function as a ParaView preset dict (for
-        :func:`dvr.io.presets.from_paraview`), with ``dvrUnitDistance``."""
+        [`dvr.io.presets.from_paraview`][dvr.io.presets.from_paraview]), with ``dvrUnitDistance``."""
         p = {"Name": self.path.stem, "ColorSpace": self.color_space,
              "RGBPoints": list(self.rgb_points), "dvrUnitDistance": float(self.unit_distance)}
         if self.opacity_points is not None:
@@ -142,7 +145,7 @@ class ParaViewState:
 
     def transfer(self, knots: int = 64) -> TransferFunction:
         """The state's transfer function baked to ``knots`` uniform knots over the lookup
-        table's range (:func:`dvr.io.presets.from_paraview`)."""
+        table's range ([`dvr.io.presets.from_paraview`][dvr.io.presets.from_paraview])."""
         from .presets import from_paraview
 
         return from_paraview(self.preset(), knots=knots)
@@ -261,6 +264,37 @@ def read_paraview_camera(path) -> ParaViewCamera:
     return _camera(_Proxy(f, p, views[0]), size=False)
 
 
+def write_paraview_camera(path, camera: Camera) -> None:
+    """Write ``camera`` (a [`dvr.Camera`][dvr.model.camera.Camera]) as a ParaView camera file ``.pvcc``:
+    ``CameraPosition`` = eye, ``CameraFocalPoint`` = target, ``CameraViewUp`` = up,
+    ``CameraViewAngle`` = fov (pinhole) and ``CameraParallelProjection``/
+    ``CameraParallelScale`` = height/2 (orthographic); written atomically.
+    [`read_paraview_camera`][dvr.io.paraview_state.read_paraview_camera] reads it back to the same camera."""
+    from .files import atomic_write_bytes
+
+    f = "write_paraview_camera"
+    if not isinstance(camera, Camera):
+        raise bad(f, "camera", camera, "a dvr.Camera")
+    ortho = camera.projection == "orthographic"
+    props = [("CameraPosition", camera.eye), ("CameraFocalPoint", camera.target),
+             ("CameraViewUp", camera.up), ("CenterOfRotation", camera.target),
+             ("CameraViewAngle", [camera.fov if not ortho else 30.0]),
+             ("CameraParallelScale", [0.5 * camera.height if ortho else 1.0]),
+             ("CameraParallelProjection", [1 if ortho else 0])]
+    lines = ['<?xml version="1.0"?>',
+             '<PVCameraConfiguration description="ParaView camera configuration" version="1.0">',
+             '  <Proxy group="views" type="RenderView" id="4242" servers="21">']
+    for name, vals in props:
+        vals = [float(v) for v in vals]
+        lines.append(f'    <Property name="{name}" id="4242.{name}" number_of_elements="{len(vals)}">')
+        for i, v in enumerate(vals):
+            txt = str(int(v)) if name == "CameraParallelProjection" else repr(v)
+            lines.append(f'      <Element index="{i}" value="{txt}"/>')
+        lines.append("    </Property>")
+    lines += ["  </Proxy>", "</PVCameraConfiguration>", ""]
+    atomic_write_bytes(path, "\n".join(lines).encode())
+
+
 def read_paraview_state(path) -> ParaViewState:
     """Read a ParaView state file ``.pvsm`` (module docstring). Every problem is a
     ``ValueError`` naming the file, the proxy and the property (``FileNotFoundError`` for a
@@ -364,18 +398,18 @@ DEFAULT_STEP = 1.0
 def scene_doc_from_paraview(state: ParaViewState, volume, scene_path, cameras=(),
                             knots: int = 64, func: str = "scene_doc_from_paraview") -> dict:
     """A dvr scene document for a ParaView state: the state's views (then ``cameras``,
-    :class:`ParaViewCamera` from ``.pvcc`` files) as ``[[camera]]`` tables at the first
+    [`ParaViewCamera`][dvr.io.paraview_state.ParaViewCamera] from ``.pvcc`` files) as ``[[camera]]`` tables at the first
     view's ``ViewSize``; ``[volume] path`` = ``volume`` relative to the folder of
     ``scene_path``, ``range`` = the lookup table's range, ``box = "points"`` (VTK's
     convention: the box spans the outer voxel centres); ``[render] background`` = the
     view's ``Background``; ``step`` = the state's sample distance / the smallest voxel
     spacing when it fixes one (``AutoAdjustSampleDistances`` off), else
-    :data:`DEFAULT_STEP` = 1: VTK's GPU ray caster, adjusting its sample distance
+    `DEFAULT_STEP` = 1: VTK's GPU ray caster, adjusting its sample distance
     automatically as ParaView has it by default, samples every smallest world voxel
     spacing in a full-quality render (``vtkOpenGLGPUVolumeRayCastMapper``), and a dvr step
     δ equal to VTK's sample distance d composites the same sum (dvr's segment adds
     T·(q/κ)·(1 − e^{−κδ}), VTK's sample T·c·α_d with α_d = 1 − e^{−κd}), so the screenshots'
-    own sampling is modelled; ``[transfer]`` = :meth:`ParaViewState.transfer` at ``knots``
+    own sampling is modelled; ``[transfer]`` = [`ParaViewState.transfer`][dvr.io.paraview_state.ParaViewState.transfer] at ``knots``
     knots (the fit's start, ``dvr fit --init scene``)."""
     import os
 
@@ -400,7 +434,7 @@ def scene_doc_from_paraview(state: ParaViewState, volume, scene_path, cameras=()
         "description": f"from the ParaView state {state.path.name} (dvr scene-from-paraview)",
         "volume": {"path": rel, "range": [float(lo), float(hi)], "box": "points"},
         "transfer": tf.to_dict(),
-        "render": {"width": int(W), "height": int(H), "step": float(step),
+        "render": {"width": int(W), "height": int(H), "step": float(step), "samples": "vtk",
                    "background": [float(v) for v in state.background]},
         "camera": [c.scene_table() for c in list(state.cameras) + list(cameras)],
     }

@@ -12,24 +12,24 @@ With ``emission_scale = 1`` a thick slab of constant c and κ converges to radia
 ``C = c·(1 − e^{−κL})``) and a slab of thickness u has colour ``α·c`` — VTK's compositing
 of one sample of opacity α and colour c. α = 1 is read as ``1 − 1e-6`` (κ = 13.8/u).
 
-**Export** (:func:`to_paraview`, :func:`export_colors`) inverts it knot by knot:
+**Export** ([`to_paraview`][dvr.io.presets.to_paraview], [`export_colors`][dvr.io.presets.export_colors]) inverts it knot by knot:
 ``α_k = 1 − e^{−κ_k u}`` (every knot, exactly) and ``c_k = q_k/(emission_scale·κ_k)``
 with ``emission_scale = 1`` — ParaView has no emission scale, so only scale 1 renders
 there as dvr does. Only *visible* knots set a colour: those with ``α_k ≥ alpha_floor``
-(default :data:`ALPHA_FLOOR` = 1e-3 per unit distance) and, when a mask is given (a fit's
+(default `ALPHA_FLOOR` = 1e-3 per unit distance) and, when a mask is given (a fit's
 identifiability flags), flagged True. The colour of every other knot is interpolated
 linearly in s from the visible ones (constant beyond the first and last), so an air knot
 of κ = 2.5e-11 with a meaningless q/κ of 23 sets nothing. A visible colour above 1 cannot
 be shown by ParaView: it is clipped to 1. Each thing the export cannot carry is returned
-as a :class:`Loss` (:func:`export_colors`, :func:`write_paraview`): a clipped colour
+as a [`Loss`][dvr.io.presets.Loss] ([`export_colors`][dvr.io.presets.export_colors], [`write_paraview`][dvr.io.presets.write_paraview]): a clipped colour
 (knot, q/κ and the clipped value), emission at an invisible or κ = 0 knot that re-import
-would not give back (more than :data:`LOST_RTOL` of the TF's largest emission; at κ = 0
+would not give back (more than `LOST_RTOL` of the TF's largest emission; at κ = 0
 there is no ParaView equivalent at all), and an opacity that saturates (α > ALPHA_MAX,
-re-read as κ = 13.8/u). Everything else comes back from :func:`from_paraview` with the
+re-read as κ = 13.8/u). Everything else comes back from [`from_paraview`][dvr.io.presets.from_paraview] with the
 same ``value_range`` and ``unit_distance`` to float precision. ``emission_scale`` other
 than 1 (a number, or ``"auto"``: the smallest scale ≥ 1 that keeps every visible colour
 ≤ 1) is only for dvr-to-dvr round trips: it is recorded in the preset
-(``"dvrEmissionScale"``, with ``"dvrUnitDistance"``), where :func:`from_paraview` finds
+(``"dvrEmissionScale"``, with ``"dvrUnitDistance"``), where [`from_paraview`][dvr.io.presets.from_paraview] finds
 it again, and ParaView ignores both keys.
 
 **In ParaView** the preset's x positions are raw data values (``value_range``, the
@@ -57,7 +57,7 @@ to read x as raw data values instead, ``s = (x − lo)/(hi − lo)`` (``Volume.v
 **CSV** control points (a header row, then one row per point, increasing position):
 ``s,r,g,b,kappa`` (colour and absorption), ``s,r,g,b,opacity`` (colour and ParaView-style
 opacity per ``unit_distance``) or ``s,q_r,q_g,q_b,kappa`` (emission and absorption as
-they are; the lossless form :func:`write_csv` writes by default). A first column
+they are; the lossless form [`write_csv`][dvr.io.presets.write_csv] writes by default). A first column
 ``value`` instead of ``s`` holds raw data values and needs ``value_range``.
 """
 
@@ -76,7 +76,7 @@ from ..model import TransferFunction, check_knots
 from .files import atomic_write_bytes
 
 __all__ = ["from_paraview", "to_paraview", "write_paraview", "export_colors", "Loss",
-           "ExportColors", "ALPHA_FLOOR", "read_csv", "write_csv", "opacity_to_kappa",
+           "ExportColors", "ALPHA_FLOOR", "COLOUR_SIGMA_MAX", "known_colours", "read_csv", "write_csv", "opacity_to_kappa",
            "kappa_to_opacity", "eval_color", "eval_opacity", "bake_points"]
 
 #: α = 1 is read as this (κ = −ln(1e-6)/u ≈ 13.8/u)
@@ -293,7 +293,7 @@ def _load_json(func, preset):
 def from_paraview(preset, *, name: str | None = None, knots: int = 256, value_range=None,
                   unit_distance: float | None = None,
                   emission_scale: float | None = None) -> TransferFunction:
-    """A :class:`TransferFunction` from a ParaView preset: a path to a ``.json`` file, its
+    """A [`TransferFunction`][dvr.model.transfer.TransferFunction] from a ParaView preset: a path to a ``.json`` file, its
     parsed list, or one preset dict. ``name`` picks a preset from a list (default: the
     first). ``unit_distance`` (world units; default the preset's ``dvrUnitDistance`` or 1)
     and ``emission_scale`` (default its ``dvrEmissionScale`` or 1): module docstring."""
@@ -344,7 +344,7 @@ def from_paraview(preset, *, name: str | None = None, knots: int = 256, value_ra
 def bake_points(rgb, opacity, *, color_space: str = "RGB", knots: int = 256, value_range=None,
                 unit_distance: float = 1.0, emission_scale: float = 1.0,
                 func: str = "bake_points") -> TransferFunction:
-    """A :class:`TransferFunction` on ``knots`` uniform knots from colour rows ``rgb``
+    """A [`TransferFunction`][dvr.model.transfer.TransferFunction] on ``knots`` uniform knots from colour rows ``rgb``
     (P, 4) = ``(x, r, g, b)`` and opacity rows ``opacity`` (P', 4) = ``(x, α, midpoint,
     sharpness)`` (P', 2 = ``(x, α)``: linear; None: the ramp α = s), x increasing: knot
     s_k is read at ``x_k = lo + s_k·(hi − lo)`` (``value_range``, default the x range of
@@ -415,9 +415,9 @@ class Loss:
 
 @dataclass(frozen=True)
 class ExportColors:
-    """What :func:`export_colors` gives: ``color`` (R, 3) in [0, 1], ``alpha`` (R,) per
+    """What [`export_colors`][dvr.io.presets.export_colors] gives: ``color`` (R, 3) in [0, 1], ``alpha`` (R,) per
     ``unit_distance``, ``visible`` (R,) the knots that set a colour, ``emission_scale``
-    used, ``losses`` (a list of :class:`Loss`)."""
+    used, ``losses`` (a list of [`Loss`][dvr.io.presets.Loss])."""
 
     color: np.ndarray
     alpha: np.ndarray
@@ -428,6 +428,35 @@ class ExportColors:
 
 def _fmt(v) -> str:
     return "(" + ", ".join(f"{float(x):.4g}" for x in np.atleast_1d(v)) + ")"
+
+
+#: a knot's colour c = q/κ is known when each channel's one-sigma σ_q/κ is at most this
+#: (a quarter of the full colour scale; [`known_colours`][dvr.io.presets.known_colours])
+COLOUR_SIGMA_MAX = 0.25
+
+
+def known_colours(tf: TransferFunction, sigma_absorption, sigma_emission,
+                  colour_sigma_max: float = COLOUR_SIGMA_MAX) -> np.ndarray:
+    """``(R,)`` bool: the knots of a fitted ``tf`` whose opacity and colour the fit knows,
+    given its one-sigma values ``sigma_absorption`` (R,) and ``sigma_emission`` (R, 3):
+    κ identifiable (``σ_κ ≤ κ``, κ > 0) and every colour channel known to
+    ``σ_q/κ ≤ colour_sigma_max``. The ``visible`` mask of [`export_colors`][dvr.io.presets.export_colors] for a fit.
+    (A channel with q ≈ 0, the green and blue of a red knot, is never identifiable by the
+    relative test ``σ_q ≤ q``, yet its colour 0 is known: a knot-wide relative test would
+    leave every red, black-body or single-hue knot uncoloured.)"""
+    f = "known_colours"
+    if not isinstance(tf, TransferFunction):
+        raise bad(f, "tf", tf, "a dvr.TransferFunction")
+    R = tf.knots
+    sk = np.asarray(sigma_absorption, dtype=np.float64)
+    sq = np.asarray(sigma_emission, dtype=np.float64)
+    if sk.shape != (R,) or sq.shape != (R, 3):
+        raise bad(f, "sigma_absorption/sigma_emission", (sk.shape, sq.shape),
+                  f"shapes ({R},) and ({R}, 3), one per knot of tf")
+    k = tf.absorption
+    with np.errstate(divide="ignore", invalid="ignore"):
+        colour_sigma = np.where(k > 0, sq.max(axis=1) / np.maximum(k, 1e-300), np.inf)
+    return (sk <= k) & (k > 0) & (colour_sigma <= float(colour_sigma_max))
 
 
 def export_colors(tf: TransferFunction, *, unit_distance: float = 1.0, emission_scale=1.0,
@@ -510,8 +539,8 @@ def to_paraview(tf: TransferFunction, *, name: str = "dvr", value_range=(0.0, 1.
                 alpha_floor: float = ALPHA_FLOOR) -> dict:
     """A ParaView preset dict (RGB colour space, one RGB and one opacity point per knot at
     the raw values ``x_k = lo + s_k·(hi − lo)`` of ``value_range``); colours and
-    opacities per ``unit_distance`` by :func:`export_colors` (module docstring: what is
-    lost, what to click in ParaView). :func:`write_paraview` also returns the losses."""
+    opacities per ``unit_distance`` by [`export_colors`][dvr.io.presets.export_colors] (module docstring: what is
+    lost, what to click in ParaView). [`write_paraview`][dvr.io.presets.write_paraview] also returns the losses."""
     return _paraview_doc(tf, name, value_range, unit_distance, emission_scale, visible,
                          alpha_floor)[0]
 
@@ -547,7 +576,7 @@ def write_paraview(path, tf: TransferFunction, *, name: str = "dvr", value_range
                    unit_distance: float = 1.0, emission_scale=1.0, visible=None,
                    alpha_floor: float = ALPHA_FLOOR) -> list:
     """Write ``[to_paraview(tf, …)]`` as a JSON preset file (ParaView: Choose Preset ▸
-    Import), atomically; returns the list of :class:`Loss` (what the preset cannot carry)."""
+    Import), atomically; returns the list of [`Loss`][dvr.io.presets.Loss] (what the preset cannot carry)."""
     doc, losses = _paraview_doc(tf, name, value_range, unit_distance, emission_scale, visible,
                                 alpha_floor, "write_paraview")
     atomic_write_bytes(path, json.dumps([doc], indent=1).encode())
@@ -563,8 +592,8 @@ _LAYOUTS = {("r", "g", "b", "kappa"): "color_kappa", ("r", "g", "b", "opacity"):
 
 def read_csv(path, *, knots: int = 64, value_range=None, unit_distance: float = 1.0,
              emission_scale: float = 1.0) -> TransferFunction:
-    """A :class:`TransferFunction` from CSV control points (module docstring), baked to
-    ``knots`` uniform knots: emission rows by :meth:`TransferFunction.from_control_points`;
+    """A [`TransferFunction`][dvr.model.transfer.TransferFunction] from CSV control points (module docstring), baked to
+    ``knots`` uniform knots: emission rows by [`TransferFunction.from_control_points`][dvr.model.transfer.TransferFunction.from_control_points];
     colour rows by interpolating the colour and κ (or α, as ParaView does) linearly to the
     knots and then setting ``q = emission_scale·c·κ`` there."""
     f = "read_csv"
@@ -620,7 +649,7 @@ def read_csv(path, *, knots: int = 64, value_range=None, unit_distance: float = 
 def write_csv(path, tf: TransferFunction, *, columns: str = "emission",
               unit_distance: float = 1.0, emission_scale: float = 1.0) -> None:
     """Write one row per knot: ``columns="emission"`` → ``s,q_r,q_g,q_b,kappa`` (lossless);
-    ``"opacity"`` → ``s,r,g,b,opacity`` (ParaView-style, as :func:`to_paraview`);
+    ``"opacity"`` → ``s,r,g,b,opacity`` (ParaView-style, as [`to_paraview`][dvr.io.presets.to_paraview]);
     ``"kappa"`` → ``s,r,g,b,kappa``. The colour columns are ``q/(emission_scale·κ)``;
     a CSV does not record the scale, so read it back with the same ``emission_scale``."""
     f = "write_csv"

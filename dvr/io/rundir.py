@@ -1,17 +1,17 @@
 """Output folders of the commands: checked before any work, never mixed, never half-written.
 
-A command *owns* some file names in its output folder (:class:`Owned`: ``dvr fit`` its
-report and checkpoint, :data:`FIT_OWNED`; ``dvr render`` its ``view_NNN`` images,
-:data:`RENDER_OWNED`). The rules:
+A command *owns* some file names in its output folder ([`Owned`][dvr.io.rundir.Owned]: ``dvr fit`` its
+report and checkpoint, `FIT_OWNED`; ``dvr render`` its ``view_NNN`` images,
+`RENDER_OWNED`). The rules:
 
-- :func:`writable_dir` — before any work: the path is a folder, or can be created as one,
+- [`writable_dir`][dvr.io.rundir.writable_dir] — before any work: the path is a folder, or can be created as one,
   and can be written (a probe folder is made and removed); else a ``ValueError`` naming
   the flag, the path and why (a file in the way, permission, read-only file system);
-  :func:`writable_file` the same for an output file.
-- :func:`claim` — a folder that holds anything is refused unless the command continues
+  [`writable_file`][dvr.io.rundir.writable_file] the same for an output file.
+- [`claim`][dvr.io.rundir.claim] — a folder that holds anything is refused unless the command continues
   the run in it (``--resume``) or replaces it (``--overwrite``); ``--overwrite`` removes
-  only what the command owns (:func:`clear`), other files stay.
-- :func:`staging` + :func:`publish` — a run's files are written into a temporary folder
+  only what the command owns ([`clear`][dvr.io.rundir.clear]), other files stay.
+- [`staging`][dvr.io.rundir.staging] + [`publish`][dvr.io.rundir.publish] — a run's files are written into a temporary folder
   inside the output folder, then moved into place (``os.replace``, atomic per file, on one
   file system): first every file the command owns there is removed, so two runs never
   mix, then the new files are moved in, the ``last`` ones (``metrics.json`` for a fit) at
@@ -19,11 +19,11 @@ report and checkpoint, :data:`FIT_OWNED`; ``dvr render`` its ``view_NNN`` images
   moving phase leaves a subset of the new files and no ``metrics.json``: a fit folder
   with a ``metrics.json`` holds one complete report.
 
-- :func:`locked` — while a command writes a folder it holds a lock on it: an exclusive
-  ``fcntl.flock`` on the file :data:`LOCK_NAME` inside it, which holds the writer's pid. A
+- [`locked`][dvr.io.rundir.locked] — while a command writes a folder it holds a lock on it: an exclusive
+  ``fcntl.flock`` on the file `LOCK_NAME` inside it, which holds the writer's pid. A
   second command on the same folder (started at the same time, or while the first one
   runs) is refused before any work with a ``ValueError`` naming the folder and the pid
-  that holds it. The lock is taken *before* :func:`claim` looks at the folder, so of two
+  that holds it. The lock is taken *before* [`claim`][dvr.io.rundir.claim] looks at the folder, so of two
   commands started together exactly one writes; the other exits 2. The lock file is
   removed when the command ends (a killed process leaves it behind; its lock went with
   the process, and the file does not count as content of the folder).
@@ -50,7 +50,7 @@ from dvr.io.files import fsync_dir
 __all__ = ["Owned", "FIT_OWNED", "FIT_REPORT", "RENDER_OWNED", "LOCK_NAME", "writable_dir",
            "writable_file", "claim", "clear", "staging", "publish", "owned_files", "locked"]
 
-#: the lock file of a folder a command writes (:func:`locked`)
+#: the lock file of a folder a command writes ([`locked`][dvr.io.rundir.locked])
 LOCK_NAME = ".dvr-lock"
 
 
@@ -77,10 +77,10 @@ def _entries(d: Path) -> list[str]:
     return sorted(e.name for e in d.iterdir() if e.name != LOCK_NAME)
 
 
-#: temporary files of :func:`dvr.io.atomic_path` (``.STEM.tmp-HEX.SUFFIX``)
+#: temporary files of [`dvr.io.atomic_path`][dvr.io.files.atomic_path] (``.STEM.tmp-HEX.SUFFIX``)
 _TMP = re.compile(r"\..+\.tmp-[0-9a-f]{12}(\.[^/]*)?")
 
-#: what :func:`fit.report.write_report` writes (published together by :func:`publish`)
+#: what [`fit.report.write_report`][fit.report.write_report] writes (published together by [`publish`][dvr.io.rundir.publish])
 FIT_REPORT = Owned((r"transfer\.toml", r"metrics\.json", r"report\.html", r"fit_tf\.png", r"fit_loss\.png",
                     r"views/(train|heldout)_\d{3,}\.png", r"fitted/view_\d{3,}\.exr",
                     r"targets/view_\d{3,}\.exr"), ".dvr-fit-")
@@ -163,7 +163,7 @@ def claim(cmd: str, flag: str, folder, owned: Owned, *, overwrite: bool = False,
           resume: bool = False, resume_file: str | None = None) -> Path:
     """Check that ``folder`` may take this command's output (module docstring), before
     any work; returns it as a ``Path``. Nothing is removed here except leftovers of a
-    crashed run (:func:`clear` removes the old run's files once the new one can start).
+    crashed run ([`clear`][dvr.io.rundir.clear] removes the old run's files once the new one can start).
 
     ``resume``: the folder must hold ``resume_file`` (it continues that run);
     ``overwrite``: a folder with files is accepted (its owned files will be replaced)."""
@@ -265,7 +265,7 @@ def _holder(fd: int) -> str:
 def locked(cmd: str, flag: str, folder):
     """Hold the lock of ``folder`` for the block (module docstring): the folder is created
     if need be (and removed at the end if it is still empty then), the lock file
-    :data:`LOCK_NAME` in it is locked with ``fcntl.flock`` and holds this process's pid.
+    `LOCK_NAME` in it is locked with ``fcntl.flock`` and holds this process's pid.
     Another process holding it: ``ValueError`` naming ``cmd``, ``flag``, the folder and
     that process's pid. Yields the folder as a ``Path``."""
     d = writable_dir(cmd, flag, folder)

@@ -43,7 +43,7 @@ key                meaning (unit)                                               
 =================  ===========================================================  ==========
 
 Analytic fields (``gaussian_blobs``, ``sphere``) and the series ``blob_series`` are
-defined in :mod:`dvr.analytic`.
+defined in [`dvr.analytic`][dvr.analytic].
 
 **Volume series.** ``paths``, ``glob`` or ``analytic = "blob_series"`` give several
 volumes (a simulation's time steps, a 4D CT) that one transfer function is fitted to
@@ -52,18 +52,18 @@ all views share one box) and the same value range; ``spacing``, ``origin`` and `
 apply to each. Every view belongs to one volume: a ``[[camera]]`` names it with
 ``volume = i`` (default 0), and ``[views]`` generates its views for each volume listed in
 its ``volumes`` key (default ``"all"``: the same views of every volume, volume by volume).
-:attr:`Scene.volume` is the first volume, for everything that expects one;
-:attr:`Scene.volumes` is the series and :attr:`Scene.camera_volumes` each view's index
+`Scene.volume` is the first volume, for everything that expects one;
+`Scene.volumes` is the series and `Scene.camera_volumes` each view's index
 into it.
 
 ``[transfer]`` — optional (a scene without one can only be rendered with a transfer
-function given separately); the table of :meth:`TransferFunction.from_dict`: either knot
+function given separately); the table of [`TransferFunction.from_dict`][dvr.model.transfer.TransferFunction.from_dict]: either knot
 lists ``absorption = [κ_0, …, κ_{R−1}]`` (per world unit, ≥ 0, R ≥ 2) and
 ``emission = [[r, g, b], …]`` (R rows, radiance per world unit, ≥ 0), or control points
 ``points = [s_0, …]`` (increasing in [0, 1]) with ``absorption``/``emission`` values at
 them and ``knots`` (default 64) uniform knots to bake them to.
 
-``[render]`` — optional (the :class:`dvr.RenderSettings` of the scene and the image size):
+``[render]`` — optional (the [`dvr.RenderSettings`][dvr.model.settings.RenderSettings] of the scene and the image size):
 
 =======================  =====================================================  ==========
 key                      meaning (unit)                                         default
@@ -171,7 +171,7 @@ class Scene:
         cameras: the views, explicit ``[[camera]]`` ones first, then the generated ones;
             each has ``width × height`` pixels.
         width, height: image size in pixels.
-        settings: the :class:`dvr.RenderSettings` of ``[render]`` (step, background,
+        settings: the [`dvr.RenderSettings`][dvr.model.settings.RenderSettings] of ``[render]`` (step, background,
             jitter seed, early termination).
         path: the scene file, or None for a scene built from a dict.
         doc: the (validated) document the scene was built from.
@@ -225,7 +225,7 @@ class Scene:
         """Render every view (or ``cameras``) with ``transfer`` (default: the scene's).
 
         ``volumes``: per camera, the index of the volume of a series it sees (default: the
-        scene's :attr:`camera_volumes` for its own views, volume 0 for ``cameras``).
+        scene's `camera_volumes` for its own views, volume 0 for ``cameras``).
         Returns a list of float32 ``(H, W, 4)`` RGBA images (``dvr.render``); with jitter,
         every view keeps the offsets it has among all of them."""
         cams = self.cameras if cameras is None else list(cameras)
@@ -246,7 +246,7 @@ class Scene:
         return out
 
     def render_view(self, index: int, transfer: TransferFunction | None = None) -> np.ndarray:
-        """Render view ``index`` alone, exactly as it comes out of :meth:`render` (with
+        """Render view ``index`` alone, exactly as it comes out of [`render`][dvr.render.render] (with
         jitter, the offsets of its rays are its slice of the offsets of all views)."""
         tf = self._tf("Scene.render_view", transfer)
         n = len(self.cameras)
@@ -589,7 +589,7 @@ def _views(t: dict, volume: Volume, W: int, H: int) -> list:
 
 
 def scene_from_dict(doc: dict, base_dir=".") -> Scene:
-    """Validate a scene document (the parsed TOML) and build the :class:`Scene`.
+    """Validate a scene document (the parsed TOML) and build the [`Scene`][dvr.io.scene.Scene].
 
     ``base_dir``: the directory relative volume paths are resolved against."""
     base = Path(base_dir)
@@ -680,7 +680,7 @@ def _camera_images(ctabs: list, base: Path, has_views: bool) -> list | None:
 # writing
 # ---------------------------------------------------------------------------------------
 def save_scene(scene, path) -> None:
-    """Write a scene document (a dict, or a :class:`Scene` via ``to_dict`` with paths
+    """Write a scene document (a dict, or a [`Scene`][dvr.io.scene.Scene] via ``to_dict`` with paths
     relative to the target directory) to ``path`` as TOML, atomically.
 
     A dict is checked for unknown keys (tables and their keys) before writing."""

@@ -1,6 +1,6 @@
 """8- and 16-bit images as fit targets: screenshots of ParaView, 3D Slicer, VTK.
 
-:func:`read_screenshot` reads a PNG, JPEG or TIFF (through Pillow) into linear float
+[`read_screenshot`][dvr.io.screenshots.read_screenshot] reads a PNG, JPEG or TIFF (through Pillow) into linear float
 values in [0, 1]:
 
 - integer codes v of an image with ``bits`` bits per channel become ``v / (2^bits − 1)``;
@@ -15,15 +15,15 @@ values in [0, 1]:
   colour PNG, which Pillow reads only as 8-bit, is read with VTK (the ``vtk`` extra;
   without it, refused); 16-bit colour TIFF is refused;
 - an alpha channel that is 255 (or 65535) everywhere — a screenshot saved as RGBA — is
-  no alpha (:attr:`Screenshot.alpha` None); any other alpha is PNG's straight
+  no alpha (`Screenshot.alpha` None); any other alpha is PNG's straight
   (not premultiplied) alpha A.
 
-:attr:`Screenshot.step` is the quantisation step in the linear units of
-:attr:`Screenshot.rgb`: ``1/(2^bits − 1)`` for ``linear``; for ``srgb`` the root mean
+`Screenshot.step` is the quantisation step in the linear units of
+`Screenshot.rgb`: ``1/(2^bits − 1)`` for ``linear``; for ``srgb`` the root mean
 square over the pixels and channels of the linear width of each pixel's code interval
 (its rounding noise has variance step²/12 on average).
 
-Images are ``(H, W, C)`` with row 0 at the top, as in :mod:`dvr.io.images`.
+Images are ``(H, W, C)`` with row 0 at the top, as in [`dvr.io.images`][dvr.io.images].
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from ..errors import bad
 
 __all__ = ["Screenshot", "read_screenshot", "srgb_decode", "SCREENSHOT_SUFFIXES", "ENCODINGS"]
 
-#: file suffixes :func:`read_screenshot` reads (lower case)
+#: file suffixes [`read_screenshot`][dvr.io.screenshots.read_screenshot] reads (lower case)
 SCREENSHOT_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 #: the encodings of integer images: linear values, or sRGB-encoded ones
 ENCODINGS = ("linear", "srgb")
@@ -143,7 +143,7 @@ def _codes16_vtk(high, path, param, func) -> np.ndarray:
 
 def read_screenshot(path, encoding: str = "linear", *, func: str = _F,
                     param: str = "path") -> Screenshot:
-    """Read an 8/16-bit PNG, JPEG or TIFF as a :class:`Screenshot` (module docstring).
+    """Read an 8/16-bit PNG, JPEG or TIFF as a [`Screenshot`][dvr.io.screenshots.Screenshot] (module docstring).
 
     ``encoding``: ``"linear"`` (values as stored, VTK/ParaView/Slicer) or ``"srgb"``.
     ``func``/``param`` name the caller in error messages. A missing file is

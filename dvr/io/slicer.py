@@ -16,17 +16,17 @@ stores no colour space). A ``presets.xml`` (Slicer's
 ``Modules/Loadable/VolumeRendering/Resources/presets.xml``) holds the same strings as
 attributes of ``<VolumeProperty name=… scalarOpacity=… gradientOpacity=… colorTransfer=…>``.
 ``dvr/io/data/slicer_presets.xml`` ships CT-AAA, CT-Bone and MR-Default copied unchanged
-from Slicer's file; :func:`read_slicer_preset` reads a name from it, a ``.vp`` or a preset
+from Slicer's file; [`read_slicer_preset`][dvr.io.slicer.read_slicer_preset] reads a name from it, a ``.vp`` or a preset
 of any such XML file.
 
 **Units.** x is the raw data value (Slicer does not rescale a preset to the data range;
 its *Shift* slider moves all points). The opacity α is per unit distance u as in
-ParaView (``κ = −ln(1 − α)/u``, :mod:`dvr.io.presets`); Slicer leaves the
+ParaView (``κ = −ln(1 − α)/u``, [`dvr.io.presets`][dvr.io.presets]); Slicer leaves the
 ``vtkVolumeProperty``'s ScalarOpacityUnitDistance at VTK's default 1 world unit (1 mm)
-and a ``.vp`` does not store it, so u = :data:`SLICER_UNIT_DISTANCE` = 1 here. Gradient
+and a ``.vp`` does not store it, so u = `SLICER_UNIT_DISTANCE` = 1 here. Gradient
 opacity γ(g) (g the gradient magnitude, data units per mm) multiplies the opacity in
 Slicer; dvr's 1D transfer function does not use it: it is read and returned alongside
-(:attr:`SlicerProperty.gradient`), and a written ``.vp`` has the constant γ = 1
+([`SlicerProperty.gradient`][dvr.io.slicer.SlicerProperty.gradient]), and a written ``.vp`` has the constant γ = 1
 (``4 0 1 255 1``, as Slicer's presets). Written ``.vp`` files have shade 0 (dvr's
 emission–absorption has no lighting) and VTK's default material (diffuse 0.7, ambient 0,
 specular 0.2, power 10, unused without shading); numbers are written with Python's
@@ -83,8 +83,8 @@ class SlicerProperty:
                           unit_distance: float = SLICER_UNIT_DISTANCE) -> TransferFunction:
         """The emission–absorption TF on ``knots`` knots: knot s_k is read at the raw value
         ``lo + s_k·(hi − lo)`` of ``value_range`` (default the colour points' x range),
-        ``κ = −ln(1 − α)/u``, ``q = c·κ`` (:func:`dvr.io.presets.bake_points`); the
-        gradient opacity is not part of it (:attr:`gradient`)."""
+        ``κ = −ln(1 − α)/u``, ``q = c·κ`` ([`dvr.io.presets.bake_points`][dvr.io.presets.bake_points]); the
+        gradient opacity is not part of it ([`gradient`][dvr.io.slicer.SlicerProperty.gradient])."""
         return bake_points(self.color, self.scalar_opacity, color_space="RGB", knots=knots,
                            value_range=value_range, unit_distance=unit_distance,
                            func="SlicerProperty.transfer_function")
@@ -130,7 +130,7 @@ def _check_rows(func, prop: SlicerProperty) -> SlicerProperty:
 
 
 def parse_vp(text: str, *, name: str = "", func: str = "parse_vp") -> SlicerProperty:
-    """A :class:`SlicerProperty` from the text of a ``.vp`` file (module docstring)."""
+    """A [`SlicerProperty`][dvr.io.slicer.SlicerProperty] from the text of a ``.vp`` file (module docstring)."""
     lines = str(text).splitlines()
     while lines and not lines[-1].strip():
         lines.pop()
@@ -209,7 +209,7 @@ def slicer_preset_names(presets=None) -> list[str]:
 def read_slicer_preset(name_or_file, *, name: str | None = None) -> SlicerProperty:
     """A Slicer volume property: ``name_or_file`` is a ``.vp`` file, a ``presets.xml``-like
     file (``name`` picks a preset, default the first) or the name of a preset shipped in
-    :data:`SLICER_PRESETS` (``"CT-AAA"``, ``"CT-Bone"``, ``"MR-Default"``).
+    `SLICER_PRESETS` (``"CT-AAA"``, ``"CT-Bone"``, ``"MR-Default"``).
     ``.transfer_function(value_range=…)`` of the result is the dvr TF, ``.gradient`` its
     gradient opacity."""
     f = "read_slicer_preset"
@@ -242,10 +242,10 @@ def read_slicer_preset(name_or_file, *, name: str | None = None) -> SlicerProper
 def to_slicer(tf: TransferFunction, *, value_range=(0.0, 1.0), name: str = "dvr",
               unit_distance: float = SLICER_UNIT_DISTANCE, emission_scale=1.0, visible=None,
               alpha_floor: float = ALPHA_FLOOR) -> tuple[SlicerProperty, list]:
-    """The :class:`SlicerProperty` of ``tf`` (one opacity and one colour point per knot, at
+    """The [`SlicerProperty`][dvr.io.slicer.SlicerProperty] of ``tf`` (one opacity and one colour point per knot, at
     the raw values ``lo + s_k·(hi − lo)`` of ``value_range``; colours and opacities per
-    ``unit_distance`` by :func:`dvr.io.presets.export_colors`, constant gradient opacity
-    1, shade 0) and the list of :class:`dvr.io.presets.Loss` (what it cannot carry)."""
+    ``unit_distance`` by [`dvr.io.presets.export_colors`][dvr.io.presets.export_colors], constant gradient opacity
+    1, shade 0) and the list of [`dvr.io.presets.Loss`][dvr.io.presets.Loss] (what it cannot carry)."""
     f = "to_slicer"
     if not isinstance(tf, TransferFunction):
         raise bad(f, "tf", tf, "a dvr.TransferFunction")
@@ -264,9 +264,9 @@ def to_slicer(tf: TransferFunction, *, value_range=(0.0, 1.0), name: str = "dvr"
 
 
 def write_vp(path, tf, **kw) -> list:
-    """Write a ``.vp`` file atomically: ``tf`` a :class:`SlicerProperty` (written as it is,
-    no options) or a :class:`TransferFunction` (converted by :func:`to_slicer` with the
-    options ``kw``). Returns the list of :class:`dvr.io.presets.Loss` (empty for a
+    """Write a ``.vp`` file atomically: ``tf`` a [`SlicerProperty`][dvr.io.slicer.SlicerProperty] (written as it is,
+    no options) or a [`TransferFunction`][dvr.model.transfer.TransferFunction] (converted by [`to_slicer`][dvr.io.slicer.to_slicer] with the
+    options ``kw``). Returns the list of [`dvr.io.presets.Loss`][dvr.io.presets.Loss] (empty for a
     property)."""
     if isinstance(tf, SlicerProperty):
         if kw:

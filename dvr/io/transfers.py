@@ -1,14 +1,14 @@
 """Transfer-function files: TOML ``[transfer]`` tables, ParaView JSON presets and CSV.
 
-:func:`load_transfer` chooses the reader by suffix:
+[`load_transfer`][dvr.io.transfers.load_transfer] chooses the reader by suffix:
 
 - ``.toml`` — the ``[transfer]`` table of a scene or of a file written by
-  :func:`save_transfer` (knot lists, or control points with ``knots``);
-- ``.json`` — a ParaView preset (:func:`dvr.io.presets.from_paraview`; colour and opacity
+  [`save_transfer`][dvr.io.transfers.save_transfer] (knot lists, or control points with ``knots``);
+- ``.json`` — a ParaView preset ([`dvr.io.presets.from_paraview`][dvr.io.presets.from_paraview]; colour and opacity
   per ``unit_distance``, baked to ``knots`` knots, x read over ``value_range`` when given);
-- ``.csv`` — control points (:func:`dvr.io.presets.read_csv`).
+- ``.csv`` — control points ([`dvr.io.presets.read_csv`][dvr.io.presets.read_csv]).
 
-:func:`save_transfer` writes TOML (``.toml``), a ParaView preset (``.json``) or CSV
+[`save_transfer`][dvr.io.transfers.save_transfer] writes TOML (``.toml``), a ParaView preset (``.json``) or CSV
 (``.csv``, the lossless ``s,q_r,q_g,q_b,kappa`` layout), atomically.
 """
 
@@ -71,8 +71,8 @@ def load_transfer(path, *, knots: int = 64, value_range=None,
 def save_transfer(path, tf: TransferFunction, **options) -> None:
     """Write ``tf`` to ``path``, atomically: ``.toml`` (a ``[transfer]`` table, plus any
     extra tables given as ``options``, e.g. ``uncertainty={...}``), ``.json`` (ParaView
-    preset; ``options`` go to :func:`dvr.io.presets.to_paraview`) or ``.csv``
-    (:func:`dvr.io.presets.write_csv`)."""
+    preset; ``options`` go to [`dvr.io.presets.to_paraview`][dvr.io.presets.to_paraview]) or ``.csv``
+    ([`dvr.io.presets.write_csv`][dvr.io.presets.write_csv])."""
     import tomli_w
 
     f = "save_transfer"

@@ -1,11 +1,11 @@
 """Volume files: NRRD (``.nrrd``/``.nhdr``), NumPy ``.npy``, Mitsuba ``.vol`` and VTK
-image data (``.vti``, legacy ``.vtk``: :mod:`dvr.io.vtkfiles`).
+image data (``.vti``, legacy ``.vtk``: [`dvr.io.vtkfiles`][dvr.io.vtkfiles]).
 
 Volumes are float32 arrays ``(nz, ny, nx)`` indexed ``[z, y, x]``; spacing and origin are
 tuples in x, y, z order and world units; ``origin`` is the low corner of the world box
 ``[origin, origin + (nx, ny, nz)·spacing]`` (voxel centres at ``origin + (i + ½)·spacing``,
-``docs/theory.md`` section 2). :func:`load_volume` reads any of them into a
-:class:`dvr.Volume`.
+``docs/theory.md`` section 2). [`load_volume`][dvr.io.volumes.load_volume] reads any of them into a
+[`dvr.Volume`][dvr.model.volume.Volume].
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def _check_nrrd_tail(f, p, header, nbytes: int) -> None:
 def read_nrrd(path) -> tuple:
     """Read a NRRD (``.nrrd``, or ``.nhdr`` with its detached data) volume.
 
-    Returns ``(data, spacing, origin)`` like :func:`read_volume_file`, in the coordinates
+    Returns ``(data, spacing, origin)`` like [`read_volume_file`][dvr.io.volumes.read_volume_file], in the coordinates
     of the file's ``space`` (for ``left-posterior-superior``, as 3D Slicer and DICOM write
     it, world +x is left, +y posterior, +z superior; no frame is converted into another).
 
@@ -356,10 +356,10 @@ def read_vol(path, squeeze: bool = True) -> tuple:
 def read_volume_file(path) -> tuple:
     """Read a scalar volume file, choosing the reader by suffix (case-insensitive).
 
-    Suffixes: ``.nrrd``/``.nhdr`` (:func:`read_nrrd`), ``.npy`` (:func:`read_npy`), ``.vol``
-    (Mitsuba grid, :func:`read_vol`; spacing ``(box_max − box_min)/(nx, ny, nz)``, origin
+    Suffixes: ``.nrrd``/``.nhdr`` ([`read_nrrd`][dvr.io.volumes.read_nrrd]), ``.npy`` ([`read_npy`][dvr.io.volumes.read_npy]), ``.vol``
+    (Mitsuba grid, [`read_vol`][dvr.io.volumes.read_vol]; spacing ``(box_max − box_min)/(nx, ny, nz)``, origin
     ``box_min``; one channel only), ``.vti`` and legacy ``.vtk`` structured points (VTK
-    image data, :func:`dvr.io.vtkfiles.read_vti` / ``read_vtk_legacy``, needs the ``vtk``
+    image data, [`dvr.io.vtkfiles.read_vti`][dvr.io.vtkfiles.read_vti] / ``read_vtk_legacy``, needs the ``vtk``
     extra; VTK's Origin is the first voxel *centre*, so the origin returned is
     ``Origin − ½·spacing``). ParaView and 3D Slicer render such a volume in the
     ``"points"`` box: set ``[volume] box = "points"`` in a scene to see what they see.
@@ -399,7 +399,7 @@ def read_volume_file(path) -> tuple:
 
 def load_volume(path, *, value_range=None, spacing=None, origin=None) -> Volume:
     """Load NRRD (``.nrrd``/``.nhdr``), NumPy ``.npy``, Mitsuba ``.vol`` or VTK image data
-    (``.vti``, legacy ``.vtk``) as a :class:`dvr.Volume` named after the file.
+    (``.vti``, legacy ``.vtk``) as a [`dvr.Volume`][dvr.model.volume.Volume] named after the file.
 
     Spacing and origin come from the file where it has them (NRRD ``space directions``
     and ``space origin``; ``.vol`` bounding box; VTK ``Spacing`` and ``Origin − ½·spacing``)

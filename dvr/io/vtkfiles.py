@@ -30,7 +30,7 @@ class VTKMissing(ImportError, ValueError):
 
 
 def import_vtk(func: str):
-    """The ``vtk`` package, or :class:`VTKMissing` (``"func(): ..."``) saying how to
+    """The ``vtk`` package, or [`VTKMissing`][dvr.io.vtkfiles.VTKMissing] (``"func(): ..."``) saying how to
     install it."""
     try:
         import vtkmodules.vtkCommonCore  # noqa: F401
@@ -117,7 +117,7 @@ def read_vti(path) -> tuple:
 
 def read_vtk_legacy(path) -> tuple:
     """Read a legacy VTK file holding ``STRUCTURED_POINTS`` (``vtkDataSetReader``) as
-    ``(data, spacing, origin)`` like :func:`read_vti`. Another dataset type (polydata,
+    ``(data, spacing, origin)`` like [`read_vti`][dvr.io.vtkfiles.read_vti]. Another dataset type (polydata,
     an unstructured grid, ...) is a ``ValueError`` that names it."""
     f = "read_vtk_legacy"
     p = existing_file(f, path)

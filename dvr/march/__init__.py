@@ -2,7 +2,7 @@
 
 - ``backend.py`` — the Dr.Jit backend (LLVM/CUDA), array types, device copies of grids
   and rays;
-- ``settings.py`` — :class:`MarchSettings`, the static parameters of a compiled kernel;
+- ``settings.py`` — [`MarchSettings`][dvr.march.settings.MarchSettings], the static parameters of a compiled kernel;
 - ``step.py`` — one EA step: trilinear sample, TF lookup, φ/φ′, contribution, adjoint and
   tangent terms;
 - ``paths.py`` — what a pass walks: rays through the grid, or linear-s segments;

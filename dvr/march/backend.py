@@ -1,11 +1,11 @@
 """The Dr.Jit backend and the device copies of the model's arrays.
 
 ``set_backend("llvm" | "cuda")`` picks ``drjit.llvm.ad`` (CPU) or ``drjit.cuda.ad`` (GPU);
-the default comes from ``DVR_BACKEND`` (else ``"llvm"``). :func:`types` gives the array
-types of the active backend in float32 or float64. :func:`device_grid` and
-:func:`device_rays` upload a volume's s grid and a batch of rays once per type set and
-keep the copies in the model objects' ``cache``; :func:`rgba_numpy` reads RGBA back;
-:class:`CompileClock` measures the time Dr.Jit spends compiling kernels.
+the default comes from ``DVR_BACKEND`` (else ``"llvm"``). [`types`][dvr.march.backend.types] gives the array
+types of the active backend in float32 or float64. [`device_grid`][dvr.march.backend.device_grid] and
+[`device_rays`][dvr.march.backend.device_rays] upload a volume's s grid and a batch of rays once per type set and
+keep the copies in the model objects' ``cache``; [`rgba_numpy`][dvr.march.backend.rgba_numpy] reads RGBA back;
+[`CompileClock`][dvr.march.backend.CompileClock] measures the time Dr.Jit spends compiling kernels.
 """
 
 from __future__ import annotations
@@ -81,8 +81,8 @@ class Ray:
 
 
 def device_rays(rays, m, order: np.ndarray | None = None) -> Ray:
-    """The :class:`dvr.model.Rays` as a :class:`Ray` of type set ``m`` (cached), in ray
-    order or, with ``order``, lane j holding ray ``order[j]`` (:func:`lanes_for`; one
+    """The [`dvr.model.Rays`][dvr.model.rays.Rays] as a [`Ray`][dvr.march.backend.Ray] of type set ``m`` (cached), in ray
+    order or, with ``order``, lane j holding ray ``order[j]`` ([`lanes_for`][dvr.march.backend.lanes_for]; one
     permuted copy is cached per rays and type set).
 
     Rays restart at their entry point (computed in float64 here), so the marcher's t runs
@@ -103,7 +103,7 @@ def device_rays(rays, m, order: np.ndarray | None = None) -> Ray:
 
 #: lanes per work unit of Dr.Jit's LLVM thread pool (drjit-core's DRJIT_POOL_BLOCK_SIZE)
 LLVM_WORK_UNIT = 16384
-#: rays kept together when :func:`lane_order` deals them out (an image row at 256²)
+#: rays kept together when [`lane_order`][dvr.march.backend.lane_order] deals them out (an image row at 256²)
 LANE_CHUNK = 256
 
 
@@ -111,10 +111,10 @@ def lane_order(n: int, m) -> np.ndarray | None:
     """A lane order that balances the LLVM thread pool, or None (keep the rays' order).
 
     Dr.Jit's LLVM backend cuts a launch of ``n`` lanes into work units of
-    :data:`LLVM_WORK_UNIT` consecutive lanes, one unit per task. Rays in image order make
+    `LLVM_WORK_UNIT` consecutive lanes, one unit per task. Rays in image order make
     those units horizontal bands of very different cost (sky above, the volume in the
     middle), so on a few threads one band finishes last. Dealing chunks of
-    :data:`LANE_CHUNK` consecutive rays out to the units in turn (unit u gets chunks
+    `LANE_CHUNK` consecutive rays out to the units in turn (unit u gets chunks
     u, u + U, u + 2U, … of U units) gives every unit a sample of the whole image while
     neighbouring lanes still march neighbouring rays (a random order is about twice as
     slow: incoherent gathers). Returns ``order`` (int64, length n): lane j marches ray
@@ -129,8 +129,8 @@ def lane_order(n: int, m) -> np.ndarray | None:
 
 
 class LanePermutation:
-    """The way back from a permuted lane order (:func:`lane_order`): :meth:`to_rays` puts
-    per-lane results (Float, Array3f or Array4f) back in ray order, :meth:`to_lanes`
+    """The way back from a permuted lane order ([`lane_order`][dvr.march.backend.lane_order]): `to_rays` puts
+    per-lane results (Float, Array3f or Array4f) back in ray order, `to_lanes`
     brings per-ray inputs (e.g. ∂L/∂RGBA) into lane order."""
 
     def __init__(self, m, order: np.ndarray):
@@ -152,8 +152,8 @@ class LanePermutation:
 
 
 def lanes_for(rays, m) -> tuple[Ray, LanePermutation | None]:
-    """``(Ray in lane order, LanePermutation or None)`` for :class:`dvr.model.Rays`: the
-    rays uploaded in :func:`lane_order` (cached with the rays, per type set and per
+    """``(Ray in lane order, LanePermutation or None)`` for [`dvr.model.Rays`][dvr.model.rays.Rays]: the
+    rays uploaded in [`lane_order`][dvr.march.backend.lane_order] (cached with the rays, per type set and per
     whether the pool has several threads), or in ray order with None."""
     key = ("lanes", m.name, m.double, dr.thread_count() >= 2)
     if key not in rays.cache:
@@ -188,7 +188,7 @@ class CompileClock:
     """Seconds Dr.Jit spends compiling kernels, for timings that report compilation apart.
 
     Inside ``with CompileClock() as clock:`` Dr.Jit records every kernel launch
-    (``JitFlag.KernelHistory``); :meth:`take` returns the backend (LLVM or CUDA) compile
+    (``JitFlag.KernelHistory``); `take` returns the backend (LLVM or CUDA) compile
     time, in seconds, of the launches since the last call that missed Dr.Jit's in-memory
     kernel cache (a kernel loaded from the disk cache ``~/.drjit`` counts its loading
     time). Tracing and execution are not compilation and are not counted."""

@@ -2,23 +2,23 @@
 
 Every pass walks a *path* (``dvr.march.paths``: rays through the grid, or linear-s
 segments) front to back as one symbolic ``dr.while_loop``; the TF table (Float 4R, see
-:func:`dvr.march.step.pack_table`) and the grid are captured from the enclosing scope,
+[`dvr.march.step.pack_table`][dvr.march.step.pack_table]) and the grid are captured from the enclosing scope,
 not loop state (tables in loop state break Dr.Jit's AD bookkeeping). Per step the pass
-samples s, reads the TF, turns it into the step's material (a :class:`Material`: plain
+samples s, reads the TF, turns it into the step's material (a [`Material`][dvr.march.passes.Material]: plain
 EA uses (q, κ) as they are; shading modulates them) and applies the step's formula:
 
-- :func:`primal` → ``(C, T_end)`` (optionally also τ = Σ κδ, summed);
-- :func:`adjoint` — the replayed adjoint: walks the ray again with the final
+- [`primal`][dvr.march.passes.primal] → ``(C, T_end)`` (optionally also τ = Σ κδ, summed);
+- [`adjoint`][dvr.march.passes.adjoint] — the replayed adjoint: walks the ray again with the final
   ``(C, T_end)`` and keeps only running sums (``C_after = C_final − C_so_far``), so its
   memory does not depend on the step count (path replay, Vicini et al. 2021);
-- :func:`tangent` → ``(dC, dlogT_end)``, forward mode for tangents of the table and/or
+- [`tangent`][dvr.march.passes.tangent] → ``(dC, dlogT_end)``, forward mode for tangents of the table and/or
   the grid;
-- :func:`jacobian` — every ray's derivative with respect to every knot in one replay
+- [`jacobian`][dvr.march.passes.jacobian] — every ray's derivative with respect to every knot in one replay
   (each sample touches the two knots of its segment);
-- :func:`visibility` — how much of each s value the images see: every sample's weight
+- [`visibility`][dvr.march.passes.visibility] — how much of each s value the images see: every sample's weight
   ``T·w`` (its path length, with the attenuation inside the step, times the transmittance
   in front of it) added to a histogram over s;
-- :func:`sample_counts` — where the rays sample s, without a transfer function: integer
+- [`sample_counts`][dvr.march.passes.sample_counts] — where the rays sample s, without a transfer function: integer
   counts per bin of s and each knot's summed hat weight.
 
 Mitsuba's PRB integrators serve primal and adjoint from one ``sample()``; here the
@@ -42,8 +42,8 @@ class Material:
     """How a step's TF value (q, κ) becomes the material it composites.
 
     Plain emission–absorption uses it as it is. A subclass (``dvr.modes.shading``) may
-    compute per-sample factors in :meth:`prepare` and apply them in :meth:`effective`,
-    which must be *linear* in (q, κ) (it is applied to tangents too); :meth:`pullback` is
+    compute per-sample factors in `prepare` and apply them in `effective`,
+    which must be *linear* in (q, κ) (it is applied to tangents too); `pullback` is
     its transpose, applied to the adjoints ∂L/∂(q̃, κ̃)."""
 
     def prepare(self, m, path, smp, active):
@@ -151,7 +151,7 @@ def tangent(m, path, table, knots: int, *, tangent_table=None, tangent_grid=None
     return out[2], out[3]
 
 
-#: columns of the Jacobian per ray and knot (see :func:`jacobian`)
+#: columns of the Jacobian per ray and knot (see [`jacobian`][dvr.march.passes.jacobian])
 JACOBIAN_COLUMNS = 5
 
 

@@ -1,13 +1,13 @@
 """What a pass marches along: the steps and samples of a path.
 
-A path tells a pass (``dvr.march.passes``) which steps are taken (:meth:`alive`) and what
-each step samples (:meth:`sample`: its length δ and the scalar s). Two kinds:
+A path tells a pass (``dvr.march.passes``) which steps are taken ([`alive`][dvr.march.paths.VolumeRays.alive]) and what
+each step samples ([`sample`][dvr.march.paths.VolumeRays.sample]: its length δ and the scalar s). Two kinds:
 
-- :class:`VolumeRays` — rays through the s grid (``docs/theory.md`` §5.3): boundaries
+- [`VolumeRays`][dvr.march.paths.VolumeRays] — rays through the s grid (``docs/theory.md`` §5.3): boundaries
   ``b_0 = t_start``, ``b_i = min(t_start + (i − ξ)Δ, t_far)``; step i spans
   ``[b_i, b_{i+1}]`` and samples the trilinear field at its midpoint; it is taken while
   ``b_i < t_far`` (for i = 0 the hit test) and, with early termination ε, ``T ≥ ε``.
-- :class:`Segments` — segments of length L along which s is linear from ``s_f`` to
+- [`Segments`][dvr.march.paths.Segments] — segments of length L along which s is linear from ``s_f`` to
   ``s_b``, cut into ``n`` equal sub-steps sampled at their midpoints
   ``s_f + (s_b − s_f)·(j + ½)/n`` (pre-integration tables).
 """
@@ -24,7 +24,7 @@ __all__ = ["VolumeRays", "Segments"]
 
 
 class VolumeRays:
-    """Rays ``ray`` (a :class:`dvr.march.backend.Ray`) through ``grid`` (flat Float s)."""
+    """Rays ``ray`` (a [`dvr.march.backend.Ray`][dvr.march.backend.Ray]) through ``grid`` (flat Float s)."""
 
     differentiable_grid = True
 

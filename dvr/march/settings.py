@@ -1,7 +1,7 @@
 """The static parameters of a march: everything that selects a compiled kernel.
 
-:class:`MarchSettings` is derived from a volume's geometry, the knot count and the user's
-:class:`dvr.model.RenderSettings` (:meth:`MarchSettings.of`); the marcher reads only it.
+[`MarchSettings`][dvr.march.settings.MarchSettings] is derived from a volume's geometry, the knot count and the user's
+[`dvr.model.RenderSettings`][dvr.model.settings.RenderSettings] ([`MarchSettings.of`][dvr.march.settings.MarchSettings.of]); the marcher reads only it.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ class MarchSettings:
     @staticmethod
     def of(volume, knots: int, settings: RenderSettings | None = None) -> "MarchSettings":
         """The march of ``volume`` with R = ``knots`` under ``settings`` (default
-        :class:`RenderSettings`); the world step is ``settings.step · min(spacing)``."""
+        [`RenderSettings`][dvr.model.settings.RenderSettings]); the world step is ``settings.step · min(spacing)``."""
         s = settings or RenderSettings()
         return MarchSettings(shape_xyz=volume.shape_xyz, spacing=volume.spacing,
                              origin=volume.origin, step=volume.step_length(s.step),

@@ -16,8 +16,8 @@ and its tangent terms along (dq, dκ), with dlogT the tangent of log T in front 
     dC += T·(q·(dlogT·w + ∂w/∂κ·dκ) + dq·w),     dlogT −= δ·dκ.
 
 Every pass (``dvr.march.passes``) and every mode built on EA (shading, pre-integration)
-composes these functions; the transfer function is read with :func:`tf_lookup` from the
-packed table of :func:`pack_table` (row k = (q_k, κ_k)).
+composes these functions; the transfer function is read with [`tf_lookup`][dvr.march.step.tf_lookup] from the
+packed table of [`pack_table`][dvr.march.step.pack_table] (row k = (q_k, κ_k)).
 
 Example: κ = 1, δ = 1, q = (1, 1, 1), T = 1 gives w = 1 − e^{−1} ≈ 0.632, C += 0.632,
 T → 0.368.
@@ -139,7 +139,7 @@ def gather_hat(m, table, k, f, active):
 
 
 def scatter_hat(m, target, g4, k, f, active):
-    """The transpose of :func:`gather_hat`: add ``g4·(1 − f)`` to row k and ``g4·f`` to
+    """The transpose of [`gather_hat`][dvr.march.step.gather_hat]: add ``g4·(1 − f)`` to row k and ``g4·f`` to
     row k + 1 of ``target`` (Float 4R)."""
     dr.scatter_add(target, g4 * (1.0 - f), k, active)
     dr.scatter_add(target, g4 * f, k + 1, active)

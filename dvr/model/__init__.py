@@ -1,13 +1,13 @@
 """The model: what a render is made of, in NumPy only (no Dr.Jit, no JAX).
 
-- :class:`Volume` — the scalar grid, its box and value range (``volume.py``);
-- :class:`TransferFunction` — piecewise-linear emission q(s) and absorption κ(s)
+- [`Volume`][dvr.model.volume.Volume] — the scalar grid, its box and value range (``volume.py``);
+- [`TransferFunction`][dvr.model.transfer.TransferFunction] — piecewise-linear emission q(s) and absorption κ(s)
   (``transfer.py``);
-- :class:`Camera`, :func:`orbit`, :func:`fibonacci_sphere` — views and their rays
-  (``camera.py``); :class:`Rays` — a batch of rays with their box interval (``rays.py``);
-- :class:`RenderSettings` — step, background, jitter, early termination, precision
+- [`Camera`][dvr.model.camera.Camera], [`orbit`][dvr.model.camera.orbit], [`fibonacci_sphere`][dvr.model.camera.fibonacci_sphere] — views and their rays
+  (``camera.py``); [`Rays`][dvr.model.rays.Rays] — a batch of rays with their box interval (``rays.py``);
+- [`RenderSettings`][dvr.model.settings.RenderSettings] — step, background, jitter, early termination, precision
   (``settings.py``);
-- :func:`over`, :func:`over_premultiplied` — the over operator (``composite.py``).
+- [`over`][dvr.model.composite.over], [`over_premultiplied`][dvr.model.composite.over_premultiplied] — the over operator (``composite.py``).
 """
 
 from .camera import Camera, fibonacci_sphere, intersect_box, orbit

@@ -1,7 +1,7 @@
 """How much memory a piece of work may take: checked before anything is allocated.
 
-:func:`check_memory` refuses work whose size (in bytes, estimated by the caller) exceeds
-80 % of what this process can still allocate (:func:`available_memory`: the system's
+`check_memory` refuses work whose size (in bytes, estimated by the caller) exceeds
+80 % of what this process can still allocate (`available_memory`: the system's
 ``MemAvailable`` and, under ``ulimit -v``, what the address-space limit leaves), with a
 message naming the parameter and the knob that makes the work smaller.
 """
@@ -62,7 +62,7 @@ def check_memory(need: int, where: str, param: str, got: str,
                  advice: str = "use fewer or smaller views") -> None:
     """Refuse (``ValueError`` naming ``where``, ``param`` and ``got``, with the numbers and
     ``advice``: the knob that makes the work smaller) work that needs ``need`` bytes when
-    more than 80 % of the memory available now (:func:`available_memory`) would be taken,
+    more than 80 % of the memory available now (`available_memory`) would be taken,
     before anything is allocated."""
     avail = available_memory()
     if avail is not None and need > 0.8 * avail:

@@ -36,7 +36,7 @@ class Rays:
 
     ``origins``/``directions``: float ``(N, 3)``; ``xi``: jitter offsets ``(N,)`` in
     [0, 1) or None (no jitter). Attributes ``t_start``, ``t_far`` (float64 ``(N,)``),
-    ``count``; :attr:`hit` says which rays meet the box."""
+    ``count``; [`hit`][dvr.model.rays.Rays.hit] says which rays meet the box."""
 
     def __init__(self, origins, directions, volume: Volume, xi=None):
         o = np.asarray(origins, dtype=np.float64)
@@ -92,9 +92,9 @@ class Rays:
 
     @staticmethod
     def for_settings(cameras, volume: Volume, settings, only=None) -> "Rays":
-        """:meth:`from_cameras` with the jitter of ``settings`` (a
-        :class:`dvr.RenderSettings`), the steps placed as its ``samples`` say
-        (:meth:`placed`)."""
+        """[`from_cameras`][dvr.model.rays.Rays.from_cameras] with the jitter of ``settings`` (a
+        [`dvr.RenderSettings`][dvr.model.settings.RenderSettings]), the steps placed as its ``samples`` say
+        ([`placed`][dvr.model.rays.Rays.placed])."""
         rays = Rays.from_cameras(cameras, volume, settings.jitter_seed, only=only)
         return rays.placed(settings.samples, volume.step_length(settings.step))
 

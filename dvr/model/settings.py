@@ -16,10 +16,10 @@ field                  meaning (unit)                                           
                        from the box entry, sampled at their midpoints) or ``"vtk"``
                        (VTK's GPU ray caster: samples at ``t_in + k·Δ``,
                        ``k = 1 … max(⌊L/Δ⌋, 1)``, each the midpoint of a step of Δ;
-                       :meth:`dvr.Rays.placed`)
+                       [`dvr.Rays.placed`][dvr.model.rays.Rays.placed])
 =====================  ==============================================================  =========
 
-A ray of length L takes about ``L/Δ + 1`` steps; :meth:`RenderSettings.check_steps` turns a
+A ray of length L takes about ``L/Δ + 1`` steps; [`RenderSettings.check_steps`][dvr.model.settings.RenderSettings.check_steps] turns a
 step so small that a ray would take more than ``max_steps_per_ray`` steps (a render that
 would look like a hang, and a step counter that would wrap) into an error with the numbers.
 """

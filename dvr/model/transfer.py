@@ -134,7 +134,7 @@ MAX_KNOTS = 65536
 
 
 def check_knots(func: str, param: str, knots) -> int:
-    """``knots`` as an int 2 <= R <= :data:`MAX_KNOTS`; anything else (2.7, "64", [3],
+    """``knots`` as an int 2 <= R <= `MAX_KNOTS`; anything else (2.7, "64", [3],
     True, 1e8) is an error."""
     if isinstance(knots, bool) or not isinstance(knots, numbers.Integral) or not 2 <= knots <= MAX_KNOTS:
         raise bad(func, param, knots, f"an integer number of knots R from 2 to {MAX_KNOTS:,}")

@@ -45,7 +45,7 @@ class Volume:
         name: a label (the file's stem), not compared.
         box: the rendered box, ``"cells"`` or ``"points"`` (module docstring).
 
-    Files: :func:`dvr.io.load_volume` reads NRRD, ``.npy``, Mitsuba ``.vol`` and VTK
+    Files: [`dvr.io.load_volume`][dvr.io.volumes.load_volume] reads NRRD, ``.npy``, Mitsuba ``.vol`` and VTK
     ``.vti``/``.vtk`` image data.
     """
 
@@ -122,7 +122,7 @@ class Volume:
 
     @property
     def box_max(self) -> np.ndarray:
-        """High corner of the rendered box (see :attr:`box_min`)."""
+        """High corner of the rendered box (see [`box_min`][dvr.model.volume.Volume.box_min])."""
         inset = 0.5 if self.box == "points" else 0.0
         return self.cells_max - inset * np.asarray(self.spacing)
 

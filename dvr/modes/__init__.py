@@ -1,24 +1,24 @@
-"""Every rendering mode of the lecture behind one call, :func:`render_mode`.
+"""Every rendering mode of the lecture behind one call, [`render_mode`][dvr.modes.render_mode].
 
 Image order (Dr.Jit; the same rays and the same step boundaries and sample points as the
 EA marcher, ``docs/theory.md`` §5):
 
-- ``ea``: the emission–absorption model (:func:`dvr.render`);
+- ``ea``: the emission–absorption model ([`dvr.render`][dvr.render]);
 - ``mip``, ``minip``, ``average``, ``xray``: statistics of the samples
-  (:mod:`dvr.modes.stats`);
-- ``iso``: the shaded first hit of an iso-value (:mod:`dvr.modes.iso`);
+  ([`dvr.modes.stats`][dvr.modes.stats]);
+- ``iso``: the shaded first hit of an iso-value ([`dvr.modes.iso`][dvr.modes.iso]);
 - ``ea_shaded``: EA with Blinn–Phong-shaded emission and optional gradient-magnitude
-  modulation (:mod:`dvr.modes.shading`); differentiable w.r.t. TF knots;
-- ``preintegrated``: EA with a pre-integrated TF table (:mod:`dvr.modes.preintegration`);
+  modulation ([`dvr.modes.shading`][dvr.modes.shading]); differentiable w.r.t. TF knots;
+- ``preintegrated``: EA with a pre-integrated TF table ([`dvr.modes.preintegration`][dvr.modes.preintegration]);
   differentiable w.r.t. TF knots.
 
 Object order (NumPy; the same EA model, opacity ``1 − e^{−κ·ℓ}`` of a slab of path length
 ℓ, back-to-front over operator): ``slice2d`` (object-aligned slices), ``slice3d``
-(view-aligned slices, :mod:`dvr.modes.slicing`), ``splat`` (Westover's Gaussian
-footprints in sheet order, :mod:`dvr.modes.splatting`).
+(view-aligned slices, [`dvr.modes.slicing`][dvr.modes.slicing]), ``splat`` (Westover's Gaussian
+footprints in sheet order, [`dvr.modes.splatting`][dvr.modes.splatting]).
 
-A new mode goes into a module of its own here, with an entry in :data:`MODES` and
-:data:`OPTIONS` and a branch in :func:`render_mode`.
+A new mode goes into a module of its own here, with an entry in `MODES` and
+`OPTIONS` and a branch in [`render_mode`][dvr.modes.render_mode].
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def render_mode(mode: str, volume: Volume, tf: TransferFunction, cameras, *, ste
     slice spacing along the stack axis as a fraction of that axis' spacing (``slice2d``);
     the plane spacing as a fraction of the smallest spacing (``slice3d``); unused by
     ``splat``. ``background``: RGB radiance behind the volume. ``iso``: the iso-value in s
-    units (``iso`` mode; default 0.5). ``options``: per mode, see :data:`OPTIONS`."""
+    units (``iso`` mode; default 0.5). ``options``: per mode, see `OPTIONS`."""
     f = "render_mode"
     if mode not in MODES:
         raise bad(f, "mode", mode, "one of " + ", ".join(repr(x) for x in MODES))

@@ -4,7 +4,7 @@ The sample sequence ``s(b_0), s(t_0), s(t_1), …`` (the entry point, then the E
 marcher's midpoints, ``docs/theory.md`` §5) is searched for the first sign change of
 ``s − iso``; the bracket is refined by ``bisection`` (default 8) bisection steps and a
 final secant step, and the hit is shaded with headlight Blinn–Phong
-(:mod:`dvr.modes.shading`) from the normalized central-difference gradient. Colour:
+([`dvr.modes.shading`][dvr.modes.shading]) from the normalized central-difference gradient. Colour:
 ``color`` if given, else the TF emission at ``iso`` scaled to a largest channel of 1
 (white where it is 0). A = 1 on a hit; misses are the background with A = 0.
 """

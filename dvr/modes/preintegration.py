@@ -15,7 +15,7 @@ formula that ignores self-attenuation inside the segment. Sharp transfer functio
 cost no extra ray steps: the table integrates across every TF feature that s sweeps within
 a step.
 
-The ``preintegrated`` render mode (:func:`render_preintegrated_rays`) samples s at the
+The ``preintegrated`` render mode ([`render_preintegrated_rays`][dvr.modes.preintegration.render_preintegrated_rays]) samples s at the
 marcher's step *boundaries* ``b_i`` (``docs/theory.md`` §5.3, the same steps as the EA
 marcher; EA samples their midpoints) and composites front to back
 ``C ← C + T·C_i``, ``T ← T·e^{−τ_i}`` with ``(C_i, τ_i)`` read from the table by bilinear
@@ -24,9 +24,9 @@ interpolation in ``(s_f, s_b)``. The first step (shortened by jitter) and the la
 sub-step rule, so the table is only ever read for full steps.
 
 Derivatives. The table is a differentiable function of the TF knots (C is linear in q,
-smooth in κ; τ is linear in κ): :class:`PreintTableOp` computes it and its replayed adjoint
+smooth in κ; τ is linear in κ): [`PreintTableOp`][dvr.modes.preintegration.PreintTableOp] computes it and its replayed adjoint
 (the EA adjoint of ``docs/theory.md`` §6 along each table segment), and
-:class:`PreintRenderOp` gives ∂L/∂table (bilinear weights) plus ∂L/∂knots of the two
+[`PreintRenderOp`][dvr.modes.preintegration.PreintRenderOp] gives ∂L/∂table (bilinear weights) plus ∂L/∂knots of the two
 directly integrated steps. Dr.Jit's AD chains the two, so ``dr.backward`` of an image loss
 reaches ``emission``/``absorption``. Reverse mode only; the s grid is not differentiated.
 
@@ -327,7 +327,7 @@ def error_curve(volume: Volume | None = None, tf: TransferFunction | None = None
                 steps=(4, 2, 1, 0.5, 0.25, 0.125), reference_step: float = 1 / 64,
                 resolution: int | None = None, samples: int = SAMPLES) -> dict:
     """RMSE (RGB) against EA at ``reference_step`` of plain EA and of the pre-integrated
-    mode for each step fraction in ``steps``. Defaults: the 24³ blob, :func:`sharp_transfer`
+    mode for each step fraction in ``steps``. Defaults: the 24³ blob, [`sharp_transfer`][dvr.analytic.sharp_transfer]
     and a 32² orthographic view. Returns ``{"step", "steps_per_ray" (box edge / Δ),
     "plain", "preintegrated", "seconds_plain", "seconds_preintegrated"}`` (lists)."""
     volume = blob_volume() if volume is None else volume

@@ -18,7 +18,7 @@ Where |g| is below ``GRAD_EPS`` per world unit (a homogeneous region, no normal)
 sample is lit as if it faced the light: ``k_a + k_d`` and no specular highlight.
 
 The Dr.Jit functions take ``m``, a type set of ``dvr.march.types()``; the NumPy
-:func:`voxel_gradients` serves the object-order modes and the default ``g_max``.
+[`voxel_gradients`][dvr.modes.shading.voxel_gradients] serves the object-order modes and the default ``g_max``.
 
 Example: with k_a = 0.3, k_d = 0.7, k_s = 0.3, shininess 32 and a normal at 60° to the
 light, n·l = 0.5: diffuse term 0.3 + 0.35 = 0.65, specular 0.3·0.5³² ≈ 7e-11.
@@ -47,7 +47,7 @@ class Shading:
     """Blinn–Phong coefficients (all ≥ 0): ambient k_a, diffuse k_d, specular k_s and the
     specular exponent. ``gradient_opacity`` p ≥ 0 (0: off) and ``gradient_max`` g_max > 0
     (per world unit; None: the largest central-difference gradient magnitude over the
-    voxels, :func:`max_gradient`) scale the material by ``min(|g|/g_max, 1)^p``
+    voxels, [`max_gradient`][dvr.modes.shading.max_gradient]) scale the material by ``min(|g|/g_max, 1)^p``
     (Kniss et al. 2002, gradient-magnitude-modulated opacity)."""
 
     ambient: float = 0.3
@@ -180,7 +180,7 @@ def render_shaded_rays(volume: Volume, emission, absorption, rays: Rays, setting
     """Differentiable (forward and reverse, w.r.t. ``emission`` Float 3R and
     ``absorption`` Float R) RGBA per ray (Array4f) of shaded EA. The s grid is not
     differentiated (the normals depend on it non-linearly). ``g_max`` defaults to
-    ``sh.gradient_max`` or :func:`max_gradient` of the volume."""
+    ``sh.gradient_max`` or [`max_gradient`][dvr.modes.shading.max_gradient] of the volume."""
     s = resolve_settings("render_shaded_rays", settings)
     sh = Shading() if sh is None else sh
     m = types(s.double)
@@ -198,7 +198,7 @@ def render_shaded_rays(volume: Volume, emission, absorption, rays: Rays, setting
 def render_shaded(volume: Volume, tf: TransferFunction, cameras, settings=None,
                   **options) -> list:
     """Images (list of float32 ``(H, W, 4)``) of EA with Blinn–Phong-shaded emission;
-    ``options`` are :class:`Shading` fields and ``RenderSettings`` overrides."""
+    ``options`` are [`Shading`][dvr.modes.shading.Shading] fields and ``RenderSettings`` overrides."""
     cams, _ = cameras_list("render_shaded", cameras)
     sh_kw = {k: options.pop(k) for k in list(options) if k in Shading.__dataclass_fields__}
     s = resolve_settings("render_shaded", settings, **options)

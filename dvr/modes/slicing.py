@@ -13,7 +13,7 @@ the sampling. Slabs are composited **back to front** with the over operator
 (``docs/theory.md`` §7): ``C ← C_k + (1 − α_k)·C``, ``T ← (1 − α_k)·T``, and the pixel is
 ``RGB = C + T·background``, ``A = 1 − T``. A crossing outside the box contributes nothing.
 
-- :func:`render_slices_2d` — **2D texture slicing**: planes perpendicular to the volume
+- [`render_slices_2d`][dvr.modes.slicing.render_slices_2d] — **2D texture slicing**: planes perpendicular to the volume
   axis most parallel to the view direction (the box face most orthogonal to the view, the
   lecture's "base plane"), one stack for the whole image. With ``step = 1`` the planes are
   the voxel planes and the in-slice lookup is bilinear (a trilinear lookup whose weight
@@ -22,7 +22,7 @@ the sampling. Slabs are composited **back to front** with the over operator
   multi-texture interpolation, which equals trilinear). The sample spacing along a ray is
   ``ℓ = h/|d_a|``: it grows to √2·h at 45° and then the stack switches axis, so the
   sample positions jump ("artifacts when the stack is viewed close to 45°").
-- :func:`render_slices_3d` — **3D texture slicing**: view-aligned planes perpendicular to
+- [`render_slices_3d`][dvr.modes.slicing.render_slices_3d] — **3D texture slicing**: view-aligned planes perpendicular to
   the camera's forward vector f, spacing h, trilinear lookups. For an orthographic camera
   ℓ = h for every pixel: the ray caster with its sample points on planes.
 
@@ -89,7 +89,7 @@ def render_slices_2d(volume: Volume, tf: TransferFunction, camera: Camera, *, st
 
     ``step``: slice spacing as a fraction of the voxel spacing along the stack axis
     (1: one slice per voxel plane); ``axis``: force the stack axis (``"x"``/``"y"``/``"z"``
-    or 0/1/2; default: :func:`stack_axis`)."""
+    or 0/1/2; default: [`stack_axis`][dvr.modes.slicing.stack_axis])."""
     f = "render_slices_2d"
     bg = _check(f, volume, tf, camera, background)
     if not (np.isfinite(step) and 0 < step <= 4):

@@ -1,7 +1,7 @@
 """Statistics of the EA marcher's samples along each ray: MIP, MinIP, average, X-ray.
 
 The same rays and the same step boundaries and sample points as the EA marcher
-(``docs/theory.md`` §5, :class:`dvr.march.VolumeRays`):
+(``docs/theory.md`` §5, [`dvr.march.VolumeRays`][dvr.march.paths.VolumeRays]):
 
 - ``mip`` / ``minip``: maximum / minimum of s over the sample points, written to R, G, B;
   A = 1 where the ray meets the box;
@@ -11,7 +11,7 @@ The same rays and the same step boundaries and sample points as the EA marcher
 
 Rays that miss the box are ``background`` with A = 0 (``xray``: T = 1). The maximum
 (and minimum) projection is also differentiable with respect to the s grid
-(:func:`mip_rays`): almost everywhere the extreme is one sample, so its eight trilinear
+([`mip_rays`][dvr.modes.stats.mip_rays]): almost everywhere the extreme is one sample, so its eight trilinear
 corner weights carry the whole gradient.
 """
 

@@ -23,7 +23,7 @@ Both renderers see the pixel the same way: Mitsuba's box filter averages each pi
 dvr renders ``--supersample``² sub-pixel centres per pixel and averages them, with a fine
 step (``--step``, default 0.1) so that quadrature error is far below the Monte Carlo noise.
 Mitsuba renders ``--batches`` independent batches (seeds) of spp/batches samples; their
-spread gives each pixel's standard error, and :func:`dvr.mitsuba.compare_mc` checks the
+spread gives each pixel's standard error, and `dvr.mitsuba.compare_mc` checks the
 mean bias (within 3 standard errors) and the per-pixel z-scores (mean ≈ 0, std ≈ 1, max
 |z| below the Bonferroni bound).
 
@@ -215,7 +215,7 @@ def crosscheck(scene, spp: int, out_dir, *, mode: str = "transmittance",
         camera: index of the scene camera; ``width``: render at this width (height scaled
             to keep the aspect; default the camera's size).
         step: dvr step (fraction of the smallest spacing); supersample: dvr sub-pixels per
-            axis; upsample: Mitsuba grid refinement (:func:`dvr.mitsuba.resample_s`).
+            axis; upsample: Mitsuba grid refinement (`dvr.mitsuba.resample_s`).
         tf: emission mode only: ``"affine"`` (default) or ``"scene"``.
         seed: Mitsuba seed base.
     """

@@ -131,7 +131,7 @@ class _Problem:
 def gradcheck(volume, tf, cameras, settings: RenderSettings | None = None, *, seed=0,
               fd_entries=6, fd_scheme="central", tol: Tolerances | None = None,
               progress=None) -> list[Row]:
-    """Run checks 1–4 on one scene (``settings``: a :class:`dvr.RenderSettings`, default
+    """Run checks 1–4 on one scene (``settings``: a [`dvr.RenderSettings`][dvr.model.settings.RenderSettings], default
     its defaults; ``double`` is set per check); returns the table rows."""
     tol = tol or Tolerances()
     say = progress or (lambda msg: None)

@@ -4,7 +4,7 @@ Mitsuba is the *physical* cross-check of the marcher: it samples the same medium
 and ratio tracking (Monte Carlo, no quadrature), so agreement within Monte Carlo error
 checks the model, the geometry and the camera conventions of ``docs/theory.md`` at once.
 
-Export (:func:`mitsuba_scene_dict`)
+Export ([`mitsuba_scene_dict`][dvr.verify.mitsuba.mitsuba_scene_dict])
 -----------------------------------
 - The volume's world box ``[o, o + n·sp]`` is a ``cube`` shape (Mitsuba's cube spans
   ``[-1, 1]³``; ``to_world = translate(centre)·scale(half extent)``) with a ``null`` BSDF
@@ -34,12 +34,12 @@ Export (:func:`mitsuba_scene_dict`)
 - Film: ``hdrfilm`` W×H, RGB float32, ``box`` reconstruction filter. Mitsuba draws each
   sample uniformly inside its pixel, so its expected pixel value is the **pixel-area
   average** (sample positions average to the pixel centre, the pixel value is the average
-  over the pixel, not the value at the centre). Compare with :func:`dvr_pixel_average`,
+  over the pixel, not the value at the centre). Compare with [`dvr_pixel_average`][dvr.verify.mitsuba.dvr_pixel_average],
   which renders dvr at ``ss × ss`` sub-pixel centres and averages them.
 - The background is a ``constant`` emitter of radiance = background RGB: what reaches the
   camera through the volume is T·background, dvr's ``C + T·bg`` with C = 0 (no emission).
 
-Emission (:class:`DvrEmissionIntegrator`, plugin ``dvr_emission``)
+Emission (`DvrEmissionIntegrator`, plugin ``dvr_emission``)
 -----------------------------------------------------------------
 Stock Mitsuba media do not emit. The integrator estimates theory §1 without bias,
 
@@ -81,7 +81,7 @@ from ..render import render_rays
 
 VARIANT = "llvm_ad_rgb"
 
-#: plugin type → XML element tag, for :func:`dict_to_xml`
+#: plugin type → XML element tag, for [`dict_to_xml`][dvr.verify.mitsuba.dict_to_xml]
 _TAGS = {
     "cube": "shape", "null": "bsdf", "heterogeneous": "medium", "gridvolume": "volume",
     "constvolume": "volume", "constant": "emitter", "perspective": "sensor",
@@ -331,7 +331,7 @@ def _check_eye_outside(camera: Camera, volume: Volume, integrator: str):
 # scenes
 # ---------------------------------------------------------------------------------------
 def default_extra_rate(volume: Volume, kappa_max: float) -> float:
-    """ν for :class:`DvrEmissionIntegrator`: tops the majorant up to 8 tentative collisions
+    """ν for `DvrEmissionIntegrator`: tops the majorant up to 8 tentative collisions
     per box diagonal, so emission is sampled even where the medium's majorant is 0."""
     return float(max(0.0, 8.0 / volume.diagonal - kappa_max))
 
@@ -344,7 +344,7 @@ def mitsuba_scene_dict(volume: Volume, tf: TransferFunction, camera: Camera, *, 
 
     Args:
         volume, tf: the dvr model; the medium's extinction grid holds κ(s) per voxel
-            (``upsample``× finer per axis if > 1, see :func:`resample_s`).
+            (``upsample``× finer per axis if > 1, see [`resample_s`][dvr.verify.mitsuba.resample_s]).
         camera: a dvr.Camera; must lie outside the box except for ``"dvr_emission"``.
         spp: samples per pixel of the sensor's ``independent`` sampler.
         background: RGB radiance of the ``constant`` environment emitter.
@@ -355,7 +355,7 @@ def mitsuba_scene_dict(volume: Volume, tf: TransferFunction, camera: Camera, *, 
             environment only: nothing is scattered, exactly T·background) for albedo 0, −1
             (unbounded) otherwise. 2 is single scattering.
         extra_rate, rr_threshold: ``dvr_emission`` settings (module docstring); default
-            ``extra_rate`` is :func:`default_extra_rate`.
+            ``extra_rate`` is [`default_extra_rate`][dvr.verify.mitsuba.default_extra_rate].
 
     Keys: ``medium`` (the heterogeneous medium, ``mi.traverse`` key
     ``medium.sigma_t.data``), ``box`` (the cube), ``sensor``, ``emitter``, ``integrator``
@@ -676,7 +676,7 @@ def write_mitsuba_scene(scene, out_dir, *, spp: int = 256, albedo: float = 0.0,
                         background=None) -> list[Path]:
     """Write Mitsuba 3 XML scenes and ``.vol`` grids for a dvr scene, atomically.
 
-    ``scene`` is a :class:`dvr.io.Scene` (volume, transfer, cameras and its settings'
+    ``scene`` is a [`dvr.io.Scene`][dvr.io.scene.Scene] (volume, transfer, cameras and its settings'
     background). ``background``: RGB radiance of the constant environment emitter (three
     numbers >= 0) in both XML files; None (default): white ``(1, 1, 1)`` in
     ``transmittance.xml`` — the medium emits nothing there, so it shows only as the

@@ -63,7 +63,7 @@ def _normalize(v):
 
 
 def camera_rays(camera, dtype=jnp.float32):
-    """Ray origins and unit directions of a :class:`dvr.camera.Camera` (theory section 4).
+    """Ray origins and unit directions of a `dvr.camera.Camera` (theory section 4).
 
     ``forward = normalize(target − eye)``, ``right = normalize(forward × up)``,
     ``up' = right × forward``. Pixel (column c, row r) of a W×H image, row 0 at the top:
@@ -340,12 +340,12 @@ def render_rays(s_grid, emission, absorption, origins, directions, *, spacing, o
         jitter: optional ``(N,)`` offsets ξ ∈ [0, 1) (first step ``(1 − ξ)Δ`` long).
         early_termination: optional threshold ε.
         max_steps: static number of scan iterations (default
-            :func:`default_max_steps`); rays needing more are truncated there.
+            [`default_max_steps`][dvr.verify.reference.default_max_steps]); rays needing more are truncated there.
         dtype: computation dtype (default: the promoted floating dtype of s_grid,
             emission and absorption).
         chunk_size: rays per chunk (static; bounds reverse-mode memory).
-        box: ``"cells"`` or ``"points"`` (:class:`dvr.Volume`'s box conventions).
-        samples: ``"midpoints"`` or ``"vtk"`` (:class:`dvr.RenderSettings`' placements).
+        box: ``"cells"`` or ``"points"`` ([`dvr.Volume`][dvr.model.volume.Volume]'s box conventions).
+        samples: ``"midpoints"`` or ``"vtk"`` ([`dvr.RenderSettings`][dvr.model.settings.RenderSettings]' placements).
 
     Returns:
         ``(N, 4)`` RGBA of ``dtype``. Differentiable (``jax.grad``, ``jax.jvp``) w.r.t.
@@ -398,12 +398,12 @@ def render_rays(s_grid, emission, absorption, origins, directions, *, spacing, o
 def render(volume, tf, camera, *, step=0.5, background=(0.0, 0.0, 0.0), jitter=None,
            early_termination=None, dtype=jnp.float32, max_steps=None,
            samples="midpoints") -> np.ndarray:
-    """Render ``volume`` (:class:`dvr.volume.Volume`) with ``tf``
-    (:class:`dvr.transfer.TransferFunction`) from ``camera`` (:class:`dvr.camera.Camera`).
+    """Render ``volume`` (`dvr.volume.Volume`) with ``tf``
+    (`dvr.transfer.TransferFunction`) from ``camera`` (`dvr.camera.Camera`).
 
     Uses ``volume.normalized()`` as the s grid, ``volume.spacing``/``volume.origin``,
     ``Δ = volume.step_length(step) = step·min(spacing)`` (world units), ``tf.emission`` and
-    ``tf.absorption``; rays from :func:`camera_rays`; quadrature of :func:`render_rays`.
+    ``tf.absorption``; rays from [`camera_rays`][dvr.verify.reference.camera_rays]; quadrature of [`render_rays`][dvr.verify.reference.render_rays].
     ``jitter`` is an optional ``(H·W,)`` array of offsets (e.g. ``dvr.jitter_offsets``).
     float64 needs ``jax_enable_x64``.
 

@@ -1,15 +1,17 @@
 """VTK as dvr's peer renderer: a dvr scene rendered by VTK at matched conventions
 (``docs/vtk.md`` has the whole mapping).
 
-- :func:`vtk_image_data` — the volume as ``vtkImageData``: points at the voxel centres
+- [`vtk_image_data`][dvr.verify.vtk.vtk_image_data] — the volume as ``vtkImageData``: points at the voxel centres
   (VTK ``Origin = origin + ½·spacing``), x fastest;
-- :func:`vtk_volume_property` — dvr's (q, κ) transfer function as VTK's colour c(s) and
+- [`vtk_volume_property`][dvr.verify.vtk.vtk_volume_property] — dvr's (q, κ) transfer function as VTK's colour c(s) and
   opacity α(s) per unit distance u: ``α = 1 − e^{−κu}``, ``c = q/κ``;
-- :func:`render_vtk` — RGBA images from VTK's GPU ray caster
+- [`screenshot_vtk`][dvr.verify.vtk.screenshot_vtk] — what ParaView's *Save Screenshot* writes: 8-bit RGB PNGs on an
+  opaque background;
+- [`render_vtk`][dvr.verify.vtk.render_vtk] — RGBA images from VTK's GPU ray caster
   (``vtkOpenGLGPUVolumeRayCastMapper``) or its CPU one
   (``vtkFixedPointVolumeRayCastMapper``), rows top-down, ``RGB = C + (1 − A)·background``
   as dvr's pixels;
-- :func:`matched_settings`, :func:`vtk_rays`, :func:`render_matched` — what dvr renders
+- [`matched_settings`][dvr.verify.vtk.matched_settings], [`vtk_rays`][dvr.verify.vtk.vtk_rays], [`render_matched`][dvr.verify.vtk.render_matched] — what dvr renders
   to match: the ``"points"`` box, step Δ = the sample distance d, and rays whose steps
   sit where VTK's GPU samples sit.
 
@@ -19,7 +21,7 @@ g_dirStep`` once before the first sample, so its samples are ``t_k = t_in + k·d
 k = 1, 2, … while ``t_k`` is inside the box, each composited with the opacity
 ``α_d = 1 − (1 − α)^{d/u} = 1 − e^{−κd}`` (VTK's opacity correction) and colour
 ``c·α_d``, front to back, stopping once ``A > 1 − 1/255``. dvr's step i has its sample
-at the midpoint of ``[b_i, b_{i+1}]``; :func:`vtk_rays` moves each ray's interval to
+at the midpoint of ``[b_i, b_{i+1}]``; [`vtk_rays`][dvr.verify.vtk.vtk_rays] moves each ray's interval to
 ``[t_in + d/2, t_in + (n + ½)·d]`` with ``n = ⌊(t_out − t_in)/d⌋``, so that dvr's n steps
 of length Δ = d are centred exactly on VTK's n samples, and ``C += T·q·δ·φ(κδ) =
 T·c·(1 − e^{−κd})`` is VTK's sum. What is left: VTK's tables (its colour and opacity
@@ -39,7 +41,7 @@ from ..io.vtkfiles import import_vtk
 from ..model import Camera, Rays, RenderSettings, TransferFunction, Volume
 from ..render import cameras_list, render
 
-__all__ = ["vtk_image_data", "vtk_volume_property", "render_vtk", "matched_settings",
+__all__ = ["vtk_image_data", "vtk_volume_property", "render_vtk", "screenshot_vtk", "matched_settings",
            "vtk_rays", "render_matched", "psnr", "MAPPERS", "TF_SAMPLES"]
 
 #: the VTK mappers render_vtk drives
@@ -56,7 +58,7 @@ def vtk_image_data(volume: Volume, values: str = "s"):
     array ``"s"`` in x-fastest order (the C-order ravel of ``[z, y, x]``).
 
     ``values``: ``"s"`` (the s grid in [0, 1], what the transfer function reads: pass
-    ``value_range=(0, 1)`` to :func:`vtk_volume_property`) or ``"raw"`` (the raw values:
+    ``value_range=(0, 1)`` to [`vtk_volume_property`][dvr.verify.vtk.vtk_volume_property]) or ``"raw"`` (the raw values:
     pass the volume's ``value_range``; VTK then maps without dvr's per-voxel clamp)."""
     f = "vtk_image_data"
     if not isinstance(volume, Volume):
@@ -248,8 +250,8 @@ def render_vtk(volume: Volume, tf: TransferFunction, cameras, *, sample_distance
     """Render ``cameras`` with VTK: a list of float32 ``(H, W, 4)`` RGBA images, row 0 at
     the top, one per camera (one offscreen render window serves them all).
 
-    VTK sees :func:`vtk_image_data` (the s grid; its box is the outer voxel centres, the
-    ``"points"`` box) and :func:`vtk_volume_property` with unit distance ``u`` =
+    VTK sees [`vtk_image_data`][dvr.verify.vtk.vtk_image_data] (the s grid; its box is the outer voxel centres, the
+    ``"points"`` box) and [`vtk_volume_property`][dvr.verify.vtk.vtk_volume_property] with unit distance ``u`` =
     ``unit_distance`` (default the smallest voxel spacing), ray samples every
     ``sample_distance`` d world units (auto-adjustment off). Its framebuffer (cleared to
     transparent black) holds premultiplied colour C and opacity A = 1 − T; the pixel is
@@ -290,15 +292,71 @@ def render_vtk(volume: Volume, tf: TransferFunction, cameras, *, sample_distance
     return out
 
 
+def screenshot_vtk(volume: Volume, tf: TransferFunction, cameras, out_dir, *,
+                   sample_distance: float, unit_distance: float | None = None,
+                   background=(0.32, 0.34, 0.43), mapper: str = "gpu",
+                   samples: int = TF_SAMPLES) -> list:
+    """Save what a ParaView user's *File ▸ Save Screenshot* saves: VTK renders each camera
+    on an opaque ``background`` (RGB in [0, 1]; default ParaView's blue-grey) and
+    ``vtkPNGWriter`` writes its 8-bit RGB framebuffer, as is (no gamma), to
+    ``out_dir/view_NNN.png``. Same volume, TF and sampling as [`render_vtk`][dvr.verify.vtk.render_vtk]. Returns
+    the paths written (the folder is created; existing files are replaced, each written
+    under a temporary name and renamed)."""
+    f = "screenshot_vtk"
+    bg = np.asarray(_check_render_args(f, volume, tf, sample_distance, unit_distance,
+                                       background, mapper))
+    if np.any(bg > 1.0):
+        raise bad(f, "background", background, "an RGB colour within [0, 1] (a screenshot's)")
+    cams, _ = cameras_list(f, cameras)
+    import_vtk(f)
+    import os
+    from pathlib import Path
+
+    from vtkmodules.vtkIOImage import vtkPNGWriter
+    from vtkmodules.vtkRenderingCore import vtkVolume, vtkWindowToImageFilter
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    u = float(unit_distance) if unit_distance is not None else min(volume.spacing)
+    actor = vtkVolume()
+    actor.SetMapper(_mapper(mapper, vtk_image_data(volume), float(sample_distance)))
+    actor.SetProperty(vtk_volume_property(tf, u, (0.0, 1.0), samples))
+    win, ren = _window(actor)
+    ren.SetBackground(*map(float, bg))
+    ren.SetBackgroundAlpha(1.0)
+    paths = []
+    try:
+        for i, cam in enumerate(cams):
+            win.SetSize(cam.width, cam.height_px)
+            _set_camera(ren, cam)
+            win.Render()
+            grab = vtkWindowToImageFilter()
+            grab.SetInput(win)
+            grab.SetInputBufferTypeToRGB()
+            grab.ReadFrontBufferOff()
+            grab.Update()
+            path = out / f"view_{i:03d}.png"
+            tmp = out / f".view_{i:03d}.png.tmp"
+            w = vtkPNGWriter()
+            w.SetFileName(str(tmp))
+            w.SetInputConnection(grab.GetOutputPort())
+            w.Write()
+            os.replace(tmp, path)
+            paths.append(path)
+    finally:
+        win.Finalize()
+    return paths
+
+
 # ---------------------------------------------------------------------------------------
 # dvr at VTK's conventions
 # ---------------------------------------------------------------------------------------
 def matched_settings(volume: Volume, sample_distance: float, *, background=(0.0, 0.0, 0.0)):
     """``(volume, settings)`` for a dvr render that matches VTK's: the volume in the
-    ``"points"`` box (VTK's), and :class:`dvr.RenderSettings` with the step Δ = d (``step =
+    ``"points"`` box (VTK's), and [`dvr.RenderSettings`][dvr.model.settings.RenderSettings] with the step Δ = d (``step =
     d / min(spacing)``), ``background`` and early termination at ε = 1/255 (VTK stops a ray
     once A > 1 − 1/255), the samples where VTK's GPU mapper puts them (``samples =
-    "vtk"``, :func:`vtk_rays`)."""
+    "vtk"``, [`vtk_rays`][dvr.verify.vtk.vtk_rays])."""
     f = "matched_settings"
     if not isinstance(volume, Volume):
         raise bad(f, "volume", volume, "a dvr.Volume")
@@ -323,7 +381,7 @@ def vtk_rays(cameras, volume: Volume, sample_distance: float) -> Rays:
 def render_matched(volume: Volume, tf: TransferFunction, cameras, *, sample_distance: float,
                    background=(0.0, 0.0, 0.0)) -> list:
     """dvr's images (float32 ``(H, W, 4)``, one per camera) at VTK's conventions
-    (:func:`matched_settings`: the points box, Δ = d, VTK's sample positions)."""
+    ([`matched_settings`][dvr.verify.vtk.matched_settings]: the points box, Δ = d, VTK's sample positions)."""
     if not isinstance(tf, TransferFunction):
         raise bad("render_matched", "tf", tf, "a dvr.TransferFunction")
     cams, _ = cameras_list("render_matched", cameras)

@@ -1,9 +1,9 @@
 """``dvr crosscheck --renderer vtk``: a scene's views rendered by VTK and by dvr at matched
-conventions (:mod:`dvr.verify.vtk`), compared view by view.
+conventions ([`dvr.verify.vtk`][dvr.verify.vtk]), compared view by view.
 
 For each view, VTK renders the scene's volume and transfer function with sample distance
 ``d = step·min(spacing)`` (``step`` default the scene's ``[render] step``) and dvr
-renders the same view with :func:`dvr.verify.vtk.render_matched` (the ``"points"`` box,
+renders the same view with [`dvr.verify.vtk.render_matched`][dvr.verify.vtk.render_matched] (the ``"points"`` box,
 steps of Δ = d centred on VTK's samples, early termination at 1/255). The check passes
 when every view's PSNR (RGB, peak = dvr's image maximum) reaches ``min_psnr`` dB.
 
@@ -107,7 +107,7 @@ def crosscheck_vtk(scene, out_dir, *, mapper: str = "gpu", cameras=None, width: 
     metrics dict (also ``out_dir/metrics.json``), ``metrics["passed"]`` the verdict.
 
     Args:
-        mapper: ``"gpu"`` or ``"cpu"`` (:func:`dvr.verify.vtk.render_vtk`).
+        mapper: ``"gpu"`` or ``"cpu"`` ([`dvr.verify.vtk.render_vtk`][dvr.verify.vtk.render_vtk]).
         cameras: indices of the scene's views (default all); ``width``: render at this
             width (the height keeps each view's aspect).
         step: sample distance as a fraction of the smallest voxel spacing (default the

@@ -64,7 +64,12 @@ def test_export_writes_the_three_files(run, tmp_path, capsys):
     rgb, op = np.asarray(doc["RGBPoints"]).reshape(-1, 4), np.asarray(doc["Points"]).reshape(-1, 4)
     np.testing.assert_allclose(rgb[:, 0], -0.5 + 2.0 * tf.positions, rtol=0, atol=1e-15)
     np.testing.assert_allclose(op[:, 1], -np.expm1(-0.25 * tf.absorption), rtol=1e-14)
-    ident = np.asarray(m["uncertainty"]["identifiable"])
+    # a knot sets its colour when κ is identifiable and every colour channel is known to
+    # σ_q/κ ≤ 0.25 (dvr.cli.export.COLOUR_SIGMA_MAX)
+    sk = np.asarray(m["uncertainty"]["absorption"])
+    sq = np.asarray(m["uncertainty"]["emission"])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ident = (sk <= tf.absorption) & (tf.absorption > 0) & (sq.max(axis=1) / tf.absorption <= 0.25)
     c = tf.emission / tf.absorption[:, None]
     good = ident & (op[:, 1] >= 1e-3) & (c.max(axis=1) <= 1)
     assert good.sum() >= 2

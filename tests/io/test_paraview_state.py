@@ -85,6 +85,7 @@ def test_uninitialised_opacity_range_is_rescaled_and_sample_distance(tmp_path):
     nrrd.write(str(vol), np.zeros((4, 5, 6), np.float32), {"spacings": [0.5, 0.75, 2.0]})
     doc = scene_doc_from_paraview(s, vol, tmp_path / "s.toml")
     assert doc["render"]["step"] == pytest.approx(0.6, rel=1e-12)
+    assert doc["render"]["samples"] == "vtk"  # VTK's sample positions
     assert scene_doc_from_paraview(read_paraview_state(PVSM), vol, tmp_path / "s.toml")[
         "render"]["step"] == 1.0  # automatic: one (smallest) voxel spacing
 

@@ -193,6 +193,40 @@ def test_background_is_composited_as_dvr_does():
     assert V.psnr(got, ref) >= 50.0
 
 
+def test_screenshots_are_the_framebuffer_on_the_background(tmp_path):
+    """``screenshot_vtk`` writes 8-bit RGB PNGs (no alpha), row 0 at the top, that are
+    ``render_vtk``'s ``C + (1 − A)·bg`` to the 8-bit level; they read back as fit targets
+    (RGB only) and a dvr render at matched settings agrees with them to ≥ 45 dB."""
+    from PIL import Image
+
+    from fit.targets import read_targets
+
+    scene = load_scene(ROOT / "scenes" / "ct_head.toml")
+    vol, tf = scene.volume, scene.transfer
+    cams = _views(scene, n=2, size=36)
+    cams = [cams[0], cams[1].with_size(30, 20)]  # W ≠ H: rows and columns not swapped
+    bg = (0.32, 0.34, 0.43)
+    d = 0.5 * min(vol.spacing)
+    paths = V.screenshot_vtk(vol, tf, cams, tmp_path / "shots", sample_distance=d, background=bg)
+    assert [p.name for p in paths] == ["view_000.png", "view_001.png"]
+    assert sorted(p.name for p in (tmp_path / "shots").iterdir()) == ["view_000.png", "view_001.png"]
+    for p, cam in zip(paths, cams):
+        im = Image.open(p)
+        assert im.mode == "RGB" and im.size == (cam.width, cam.height_px)
+    floats = V.render_vtk(vol, tf, cams, sample_distance=d, background=bg)
+    dvr_imgs = V.render_matched(vol, tf, cams, sample_distance=d, background=bg)
+    for p, f, m in zip(paths, floats, dvr_imgs):
+        px = np.asarray(Image.open(p), np.float32) / 255.0
+        assert np.abs(px - f[..., :3]).max() <= 1.5 / 255
+        assert px[0, 0] == pytest.approx(bg, abs=0.6 / 255)
+        assert V.psnr(px, m[..., :3], peak=1.0) >= 45.0
+    t = read_targets(paths[:1], 1, 36, 36, background=bg)
+    assert t.images.shape == (1, 36, 36, 4) and not t.has_alpha.any()
+    assert t.step == pytest.approx(1 / 255)
+    with pytest.raises(ValueError, match="screenshot_vtk.*background"):
+        V.screenshot_vtk(vol, tf, cams, tmp_path / "x", sample_distance=d, background=(2, 0, 0))
+
+
 def _write(writer_cls, image, path):
     w = writer_cls()
     w.SetFileName(str(path))
