@@ -27,3 +27,4 @@ run tau_sweep bench/fit.py --tau-sweep --no-progress
 run lambda_sweep bench/fit.py --lambda-sweep --no-progress
 run illposed bench/fit.py --illposed --no-progress
 run foreign bench/foreign.py
+run vtk bench/vtk.py --step-study

@@ -29,8 +29,9 @@ One row per (volume, preset):
 - ``fit_seconds`` (``FitResult.solve_seconds``: every second of the solve, the evidence and
   the error bars included), ``target_seconds`` (VTK's screenshots).
 
-``--step-study`` adds the TF error against dvr's step on one case (the CT head, the first
-preset): steps {2, 1, ½}·d with the midpoint rule and the VTK placement at d. Bars: TF
+``--step-study`` adds the TF error against dvr's step on one case (the first volume and
+preset, at ``--study-size``², default 128²): steps {2, 1, ½}·d with dvr's midpoint
+placement, and the VTK placement at d. Bars: TF
 error ≤ 3 %, held-out ≥ 40 dB for dvr and for VTK, 55–85 % within 1σ and 85–99 % within
 2σ per row. Prints one JSON object on the last line of stdout; ``--out FILE`` also writes it.
 
@@ -199,6 +200,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sample-distance", type=float, default=0.5,
                     help="VTK's sample distance in voxels (smallest spacing)")
     ap.add_argument("--step-study", action="store_true", help="add the step study rows")
+    ap.add_argument("--study-size", type=int, default=128, help="image size of the step study")
     ap.add_argument("--progress", action="store_true", help="progress bars")
     ap.add_argument("--out", type=Path, help="also write the JSON here")
     a = ap.parse_args(argv)
@@ -221,10 +223,10 @@ def main(argv=None) -> int:
         if a.step_study:
             for factor, samples in ((2.0, "midpoints"), (1.0, "midpoints"), (0.5, "midpoints"),
                                     (1.0, "vtk")):
-                study.append(case(names[0], presets[0], a.size, a.sample_distance, Path(tmp),
+                study.append(case(names[0], presets[0], a.study_size, a.sample_distance, Path(tmp),
                                   a.progress, factor, samples))
                 print(study[-1], file=sys.stderr, flush=True)
-    out = {"benchmark": "vtk", "size": a.size, "views": 8, "heldout_views": 4,
+    out = {"benchmark": "vtk", "size": a.size, "study_size": a.study_size, "max_steps": MAX_STEPS, "views": 8, "heldout_views": 4,
            "sample_distance_voxels": a.sample_distance, "background": list(BACKGROUND),
            "rows": rows, "step_study": study,
            "bars": {"tf_error": 0.03, "heldout_psnr": 40.0, "within_1sigma": [0.55, 0.85],

@@ -61,6 +61,8 @@ def chromium():
         # Chromium as --user-data-dir; it refuses that flag in args)
         context = p.chromium.launch_persistent_context(profile, executable_path=exe, headless=True,
                                                        args=CHROMIUM_ARGS)
+        # generous: the suite runs on two busy cores, two test processes at once
+        context.set_default_timeout(120_000)
         try:
             yield context
         finally:
@@ -93,7 +95,7 @@ _BROKEN_IMAGES = """() => Array.from(document.images)
     .map(im => im.currentSrc || im.src || im.outerHTML.slice(0, 120))"""
 
 
-def inspect(browser, url: str, *, wait_for: str | None = None, timeout_ms: int = 30000) -> dict:
+def inspect(browser, url: str, *, wait_for: str | None = None, timeout_ms: int = 120000) -> dict:
     """Open ``url`` in a new page and report on it.
 
     Returns a dict: ``console_errors`` (console messages of type error), ``page_errors``

@@ -18,6 +18,7 @@ SNIPPETS = {
     "bench_lambda": ("lambda_sweep",), "bench_illposed": ("illposed",),
     "bench_foreign": ("foreign",), "bench_main_job": ("main_job",),
     "bench_scaling": ("scaling",), "bench_scaling_predictions": ("scaling",),
+    "bench_vtk": ("vtk",),
 }
 
 SOLVER_NAMES = {"lm": "Levenberg–Marquardt (Dr.Jit)", "gn": "Gauss–Newton (Dr.Jit)",
@@ -319,6 +320,39 @@ def foreign_md(d: dict) -> str:
     return text
 
 
+def vtk_md(d: dict) -> str:
+    text = provenance(d, "python bench/vtk.py")
+    b = d["bars"]
+    text += (f"VTK 9.7's GPU ray caster (Mesa, offscreen) saves {d['views']} training and "
+             f"{d['heldout_views']} held-out screenshots of {d['size']}² per case as 8-bit RGB PNGs on "
+             f"ParaView's background, sample distance {fmt(d['sample_distance_voxels'])} voxel; the truth "
+             f"is a ParaView preset with its own opacity function baked to 256 knots. The fit: box "
+             f"`\"points\"`, dvr's step = the sample distance with `samples = \"vtk\"`, LM on 64 knots from "
+             f"the flat start (at most {d.get('max_steps', 150)} iterations), λ from the evidence, σ from the "
+             f"residuals. Bars: TF error ≤ {pct(b['tf_error'])}, held-out ≥ {fmt(b['heldout_psnr'])} dB "
+             f"(dvr and VTK's re-render of the exported preset), {pct(b['within_1sigma'][0])}–"
+             f"{pct(b['within_1sigma'][1])} within 1σ and {pct(b['within_2sigma'][0])}–"
+             f"{pct(b['within_2sigma'][1])} within 2σ.\n\n")
+    rows = [(r["scene"], r["preset"], fmt(r["conventions_psnr"], 3), pct(r["tf_error_kappa"]),
+             pct(r["tf_error_q"]), fmt(r["heldout_psnr_dvr"], 3), fmt(r["heldout_psnr_vtk"], 3),
+             pct(r["within_1sigma"]), pct(r["within_2sigma"]), r["iterations"], r["status"],
+             fmt(r["fit_seconds"])) for r in d["rows"]]
+    text += table(("volume", "preset", "dvr vs VTK, same TF (dB)", "TF error κ", "TF error q",
+                   "held-out dvr (dB)", "held-out VTK re-render (dB)", "within 1σ", "within 2σ",
+                   "iterations", "status", "fit s"), rows)
+    text += f"\nMeet every bar: {', '.join(d['meets_bars']) or 'none'}.\n"
+    if d.get("step_study"):
+        text += (f"\n**Step study** ({d['step_study'][0]['scene']}, {d['step_study'][0]['preset']}, "
+                 f"{d.get('study_size', d['size'])}²): TF error against dvr's step on the same VTK "
+                 f"targets.\n\n")
+        text += table(("dvr step (voxels)", "samples", "TF error κ", "TF error q", "held-out dvr (dB)",
+                       "within 1σ", "within 2σ"),
+                      [(fmt(r["step_voxels"]), r["samples"], pct(r["tf_error_kappa"]), pct(r["tf_error_q"]),
+                        fmt(r["heldout_psnr_dvr"], 3), pct(r["within_1sigma"]), pct(r["within_2sigma"]))
+                       for r in d["step_study"]])
+    return text
+
+
 def main_job_md(d: dict) -> str:
     from fit.report import fmt_psnr, fmt_ssim  # the report's formats: one PSNR/SSIM everywhere
 
@@ -406,7 +440,7 @@ RENDERERS = {"bench_main_job": main_job_md, "bench_render": render_md, "bench_br
              "bench_adam_tuning": adam_tuning_md, "bench_diffdvr": diffdvr_md, "bench_paths": paths_md,
              "bench_tau": tau_md, "bench_lambda": lambda_md, "bench_illposed": illposed_md,
              "bench_foreign": foreign_md, "bench_scaling": scaling_md,
-             "bench_scaling_predictions": scaling_predictions_md}
+             "bench_scaling_predictions": scaling_predictions_md, "bench_vtk": vtk_md}
 
 
 def tables(data: dict) -> dict:
