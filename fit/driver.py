@@ -67,7 +67,7 @@ from .metrics import psnr
 from .model import LM_TAU, DrjitModel, LocalBlocks, SeriesRenderer
 from .problem import FitProblem
 from .robust import EFFICIENCY_95, RobustLoss
-from .sandwich import fine_step_images, score_meat
+from .sandwich import fine_step_images, peer_images, score_meat
 from .runners import ADAM_SMOOTH, ADAM_TUNED, DEFAULTS, SOLVERS, AdamRunner, make_runner, solver_params
 
 __all__ = ["fit", "FitResult", "fingerprint", "MAX_ROUNDS"]
@@ -627,14 +627,16 @@ def _mad_scale(kind, problem, model, y) -> float:
 def _uncertainty(problem, model, y, z, lam):
     """The posterior one-sigma values at the best iterate (``fit.evidence.posterior``),
     with the noise given or estimated at the final λ, widened by the model error the
-    residuals show (the tile-clustered sandwich) and by the step's bias (``fit.sandwich``:
-    one more Jacobian replay and one render at half the step)."""
+    residuals show (the tile-clustered sandwich) and by the step's or the target
+    renderer's bias (``fit.sandwich``: one more Jacobian replay and one render at half the
+    step, or one VTK render of the training views)."""
     blocks = model.blocks_at(y)
     theta = problem.params.theta(z)
     ev = evidence(problem, blocks, theta, lam, problem.noise_sigma, fix_lam=True)
     _, q, k = model.qk(y)
     meat, step_score = score_meat(problem, model.evaluator, q, k, model.robust,
-                                  fine=fine_step_images(problem, q, k))
+                                  fine=fine_step_images(problem, q, k),
+                                  peer=peer_images(problem, q, k))
     post = posterior(problem, blocks, theta, lam, ev.sigma, meat=meat, step_score=step_score)
     info = {"sigma": ev.sigma, "sigma_given": ev.sigma_given, "gamma": ev.gamma,
             "data_residuals": problem.n_data}

@@ -31,6 +31,13 @@ in ``fit.evidence``), and their error has two parts, each estimated from the fit
   error of step Δ is ``e ≈ (4/3)·(img_{Δ/2}(θ̂) − img_Δ(θ̂))``, and the knots it moves
   (linearised: the Gauss–Newton step that would absorb it) are ``b_step = A⁻¹·β·Jᵀ(w²·e)``.
 
+- **Bias of the target renderer** — for screenshots of VTK's GPU ray caster
+  (``samples = "vtk"`` in the ``"points"`` box: dvr then sums what VTK sums) the step
+  has no bias, but VTK's own arithmetic remains (its 8-bit texture weights and tables,
+  the colour it cannot emit where κ = 0). Where VTK is installed it renders the training
+  views at the fit, and its difference ``e = img_VTK(θ̂) − img_dvr(θ̂)`` enters as the
+  step's does, ``b_render = A⁻¹·β·Jᵀ(w²·e)`` (in the ``step_bias`` part). Without VTK
+  this part is 0 (and the error bars narrower than they should be).
 - **Bias of the knots themselves** — R knots with linear interpolation cannot hold a
   truth that curves between them. Fitted to images, the knots come out near the truth's
   (weighted) L² projection onto the hat functions, whose nodal values differ from the
@@ -46,9 +53,11 @@ there the prior alone sets it, and only the prior's width says how little is kno
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
-__all__ = ["TILE_DIVISIONS", "RICHARDSON", "tile_ids", "score_meat", "fine_step_images",
+__all__ = ["TILE_DIVISIONS", "RICHARDSON", "tile_ids", "score_meat", "fine_step_images", "peer_images",
            "model_error_sigma"]
 
 #: tiles per image side of the clustered sandwich (module docstring)
@@ -94,6 +103,30 @@ def fine_step_images(problem, q, k) -> np.ndarray | None:
     return np.asarray(r.render(q, k), np.float64)
 
 
+def peer_images(problem, q, k) -> np.ndarray | None:
+    """RGBA ``(n_hit, 4)`` that VTK's GPU ray caster renders at ``(q (R, 3), κ (R,))`` for
+    the training rays that hit the box, in the order of the residuals (the target
+    renderer's partner of the module docstring), when the fit models VTK's screenshots
+    (``samples = "vtk"``, box ``"points"``, one volume) and VTK is installed; else None."""
+    from dvr import TransferFunction
+
+    st, vol = problem.settings, problem.volume
+    if st.samples != "vtk" or vol.box != "points" or len(getattr(problem, "volumes", None) or [vol]) > 1:
+        return None
+    try:
+        from dvr.verify.vtk import render_vtk
+
+        with warnings.catch_warnings():  # colours VTK clamps: part of the difference measured
+            warnings.simplefilter("ignore", UserWarning)
+            imgs = render_vtk(vol, TransferFunction(np.asarray(q, np.float64), np.asarray(k, np.float64)),
+                              problem.cameras, sample_distance=vol.step_length(st.step),
+                              background=st.background)
+    except ImportError:  # dvr.io.VTKMissing: no VTK here
+        return None
+    flat = np.concatenate([np.asarray(im, np.float64).reshape(-1, 4) for im in imgs])
+    return flat[np.nonzero(problem.hit)[0]]
+
+
 def _scores(Jq, Jk, wr) -> np.ndarray:
     """Per-row scores ``(n, R, 4)`` in θ (q_r, q_g, q_b, κ per knot) of the compact
     Jacobian ``Jq (n, R)``, ``Jk (n, R, 4)`` against ``wr (n, 4)`` (each row's weight
@@ -113,13 +146,14 @@ def _tile_sum(tile, n_tiles: int, u) -> np.ndarray:
     return np.asarray(T @ u)
 
 
-def score_meat(problem, evaluator, q, k, robust=None, fine=None):
+def score_meat(problem, evaluator, q, k, robust=None, fine=None, peer=None):
     """The meat ``B = Σ_t s_t s_tᵀ`` (4R × 4R float64, θ index 4k + c) at knot values
     ``(q (R, 3), κ (R,))`` from one Jacobian replay of every training block of
     ``evaluator`` ([`fit.model.LocalBlocks`][fit.model.LocalBlocks] or a distributed one: blocks in the
     global order of the hit rays), and the step's score ``Jᵀ(w²·e)`` (4R),
-    ``e = RICHARDSON·(fine − img)`` with ``fine`` from [`fine_step_images`][fit.sandwich.fine_step_images] (None
-    without ``fine``): returns ``(B, score)``."""
+    ``e = RICHARDSON·(fine − img)`` with ``fine`` from [`fine_step_images`][fit.sandwich.fine_step_images],
+    plus ``peer − img`` with ``peer`` from [`peer_images`][fit.sandwich.peer_images] (None without
+    either): returns ``(B, score)``."""
     R = problem.knots
     rows = np.nonzero(problem.hit)[0]
     _, tiles = np.unique(tile_ids(problem, rows), return_inverse=True)
@@ -138,13 +172,17 @@ def score_meat(problem, evaluator, q, k, robust=None, fine=None):
             res, d = robust.transform(res)
             w = w * d
         S += _tile_sum(tiles[sl], S.shape[0], _scores(Jq, Jk, w * res).reshape(n, 4 * R))
-        if fine is not None:
-            e = RICHARDSON * (fine[sl] - np.asarray(img, np.float64))
+        if fine is not None or peer is not None:
+            e = np.zeros((n, 4))
+            if fine is not None:
+                e += RICHARDSON * (fine[sl] - np.asarray(img, np.float64))
+            if peer is not None:
+                e += peer[sl] - np.asarray(img, np.float64)
             g_step += _scores(Jq, Jk, w * w * e).sum(axis=0).ravel()
     if off != rows.size:
         raise RuntimeError(f"score_meat: the evaluator's blocks hold {off} rays, the problem "
                            f"{rows.size} hit rays")
-    return S.T @ S, (g_step if fine is not None else None)
+    return S.T @ S, (g_step if fine is not None or peer is not None else None)
 
 
 def model_error_sigma(H, meat, LtL, alpha: float, beta: float, theta, step_score=None,
