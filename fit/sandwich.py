@@ -107,7 +107,11 @@ def peer_images(problem, q, k) -> np.ndarray | None:
     """RGBA ``(n_hit, 4)`` that VTK's GPU ray caster renders at ``(q (R, 3), κ (R,))`` for
     the training rays that hit the box, in the order of the residuals (the target
     renderer's partner of the module docstring), when the fit models VTK's screenshots
-    (``samples = "vtk"``, box ``"points"``, one volume) and VTK is installed; else None."""
+    (``samples = "vtk"``, box ``"points"``, one volume) and VTK is installed; else None.
+    Rendered as a screenshot is (``render_vtk(screenshot=True)``: VTK blends over the
+    background in its 8-bit framebuffer, which brightens the volume by about 0.1 of an
+    8-bit level against the float blend); alpha NaN there: the difference of the
+    unknown alpha channel counts 0."""
     from dvr import TransferFunction
 
     st, vol = problem.settings, problem.volume
@@ -118,9 +122,10 @@ def peer_images(problem, q, k) -> np.ndarray | None:
 
         with warnings.catch_warnings():  # colours VTK clamps: part of the difference measured
             warnings.simplefilter("ignore", UserWarning)
-            imgs = render_vtk(vol, TransferFunction(np.asarray(q, np.float64), np.asarray(k, np.float64)),
-                              problem.cameras, sample_distance=vol.step_length(st.step),
-                              background=st.background)
+            tf = TransferFunction(np.asarray(q, np.float64), np.asarray(k, np.float64))
+            shot = bool(np.all(np.asarray(st.background) <= 1.0))
+            imgs = render_vtk(vol, tf, problem.cameras, sample_distance=vol.step_length(st.step),
+                              background=st.background, screenshot=shot)
     except ImportError:  # dvr.io.VTKMissing: no VTK here
         return None
     flat = np.concatenate([np.asarray(im, np.float64).reshape(-1, 4) for im in imgs])
@@ -177,7 +182,7 @@ def score_meat(problem, evaluator, q, k, robust=None, fine=None, peer=None):
             if fine is not None:
                 e += RICHARDSON * (fine[sl] - np.asarray(img, np.float64))
             if peer is not None:
-                e += peer[sl] - np.asarray(img, np.float64)
+                e += np.nan_to_num(peer[sl] - np.asarray(img, np.float64), nan=0.0)
             g_step += _scores(Jq, Jk, w * w * e).sum(axis=0).ravel()
     if off != rows.size:
         raise RuntimeError(f"score_meat: the evaluator's blocks hold {off} rays, the problem "

@@ -246,9 +246,12 @@ def _check_render_args(f, volume, tf, sample_distance, unit_distance, background
 def render_vtk(volume: Volume, tf: TransferFunction, cameras, *, sample_distance: float,
                unit_distance: float | None = None, background=(0.0, 0.0, 0.0),
                mapper: str = "gpu", width: int | None = None, height: int | None = None,
-               samples: int = TF_SAMPLES) -> list:
+               samples: int = TF_SAMPLES, screenshot: bool = False) -> list:
     """Render ``cameras`` with VTK: a list of float32 ``(H, W, 4)`` RGBA images, row 0 at
     the top, one per camera (one offscreen render window serves them all).
+    ``screenshot=True``: VTK composites over the opaque ``background`` itself, in its 8-bit
+    framebuffer, as a ParaView screenshot is made (:func:`screenshot_vtk`): RGB is that
+    framebuffer (background within [0, 1]), alpha is NaN (a screenshot has none).
 
     VTK sees [`vtk_image_data`][dvr.verify.vtk.vtk_image_data] (the s grid; its box is the outer voxel centres, the
     ``"points"`` box) and [`vtk_volume_property`][dvr.verify.vtk.vtk_volume_property] with unit distance ``u`` =
@@ -277,6 +280,11 @@ def render_vtk(volume: Volume, tf: TransferFunction, cameras, *, sample_distance
     actor.SetMapper(_mapper(mapper, vtk_image_data(volume), float(sample_distance)))
     actor.SetProperty(vtk_volume_property(tf, u, (0.0, 1.0), samples))
     win, ren = _window(actor)
+    if screenshot:
+        if np.any(bg > 1.0):
+            raise bad(f, "background", background, "an RGB colour within [0, 1] with screenshot=True")
+        ren.SetBackground(*map(float, bg))
+        ren.SetBackgroundAlpha(1.0)
     out = []
     try:
         for cam in cams:
@@ -285,7 +293,10 @@ def render_vtk(volume: Volume, tf: TransferFunction, cameras, *, sample_distance
             _set_camera(ren, cam)
             win.Render()
             rgba = _read_rgba(win, w, h)
-            rgba[..., :3] += (1.0 - rgba[..., 3:]) * bg.astype(np.float32)
+            if screenshot:
+                rgba[..., 3] = np.nan
+            else:
+                rgba[..., :3] += (1.0 - rgba[..., 3:]) * bg.astype(np.float32)
             out.append(rgba)
     finally:
         win.Finalize()
@@ -297,54 +308,34 @@ def screenshot_vtk(volume: Volume, tf: TransferFunction, cameras, out_dir, *,
                    background=(0.32, 0.34, 0.43), mapper: str = "gpu",
                    samples: int = TF_SAMPLES) -> list:
     """Save what a ParaView user's *File ▸ Save Screenshot* saves: VTK renders each camera
-    on an opaque ``background`` (RGB in [0, 1]; default ParaView's blue-grey) and
-    ``vtkPNGWriter`` writes its 8-bit RGB framebuffer, as is (no gamma), to
-    ``out_dir/view_NNN.png``. Same volume, TF and sampling as [`render_vtk`][dvr.verify.vtk.render_vtk]. Returns
-    the paths written (the folder is created; existing files are replaced, each written
-    under a temporary name and renamed)."""
+    on an opaque ``background`` (RGB in [0, 1]; default ParaView's blue-grey) into its
+    8-bit framebuffer (:func:`render_vtk` with ``screenshot=True``), written as it is (no
+    gamma) as an 8-bit RGB PNG ``out_dir/view_NNN.png``. Same volume, TF and sampling as
+    :func:`render_vtk`. Returns the paths written (the folder is created; existing files
+    are replaced, each written under a temporary name and renamed)."""
+    from pathlib import Path
+
+    from PIL import Image
+
+    from ..io.files import atomic_path
+
     f = "screenshot_vtk"
     bg = np.asarray(_check_render_args(f, volume, tf, sample_distance, unit_distance,
                                        background, mapper))
     if np.any(bg > 1.0):
         raise bad(f, "background", background, "an RGB colour within [0, 1] (a screenshot's)")
-    cams, _ = cameras_list(f, cameras)
-    import_vtk(f)
-    import os
-    from pathlib import Path
-
-    from vtkmodules.vtkIOImage import vtkPNGWriter
-    from vtkmodules.vtkRenderingCore import vtkVolume, vtkWindowToImageFilter
-
+    imgs = render_vtk(volume, tf, cameras, sample_distance=sample_distance,
+                      unit_distance=unit_distance, background=background, mapper=mapper,
+                      samples=samples, screenshot=True)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    u = float(unit_distance) if unit_distance is not None else min(volume.spacing)
-    actor = vtkVolume()
-    actor.SetMapper(_mapper(mapper, vtk_image_data(volume), float(sample_distance)))
-    actor.SetProperty(vtk_volume_property(tf, u, (0.0, 1.0), samples))
-    win, ren = _window(actor)
-    ren.SetBackground(*map(float, bg))
-    ren.SetBackgroundAlpha(1.0)
     paths = []
-    try:
-        for i, cam in enumerate(cams):
-            win.SetSize(cam.width, cam.height_px)
-            _set_camera(ren, cam)
-            win.Render()
-            grab = vtkWindowToImageFilter()
-            grab.SetInput(win)
-            grab.SetInputBufferTypeToRGB()
-            grab.ReadFrontBufferOff()
-            grab.Update()
-            path = out / f"view_{i:03d}.png"
-            tmp = out / f".view_{i:03d}.png.tmp"
-            w = vtkPNGWriter()
-            w.SetFileName(str(tmp))
-            w.SetInputConnection(grab.GetOutputPort())
-            w.Write()
-            os.replace(tmp, path)
-            paths.append(path)
-    finally:
-        win.Finalize()
+    for i, img in enumerate(imgs):
+        path = out / f"view_{i:03d}.png"
+        px = np.rint(np.clip(img[..., :3], 0.0, 1.0) * 255.0).astype(np.uint8)
+        with atomic_path(path) as tmp:
+            Image.fromarray(px, "RGB").save(tmp, format="PNG")
+        paths.append(path)
     return paths
 
 

@@ -1,8 +1,9 @@
 """The target renderer's bias in the error bars (``fit.sandwich.peer_images``).
 
 Method: a small fit of VTK screenshots (the fuel, 4 views of 32², ``samples = "vtk"``, the
-``"points"`` box) — the partner images are VTK's renders of the training views at the
-fit's knots, in the residuals' ray order (checked pixel by pixel against ``render_vtk``);
+``"points"`` box) — the partner images are VTK's screenshots of the training views at the
+fit's knots, in the residuals' ray order (checked pixel by pixel against
+``render_vtk(screenshot=True)``);
 they exist only when the fit models VTK (not with dvr's midpoint samples, not in the cells
 box, not without VTK); and the error bars grow by the bias they imply (the posterior's
 ``step_bias`` part is > 0 and each σ is at least the sandwich spread).
@@ -48,8 +49,10 @@ def test_partner_images_are_vtk_renders_of_the_training_rays(problem):
     got = peer_images(problem, q, k)
     assert got.shape == (int(problem.hit.sum()), 4)
     full = np.concatenate([im.reshape(-1, 4) for im in render_vtk(
-        problem.volume, TransferFunction(q, k), problem.cameras, sample_distance=0.5, background=BG)])
+        problem.volume, TransferFunction(q, k), problem.cameras, sample_distance=0.5, background=BG,
+        screenshot=True)])
     np.testing.assert_array_equal(got, full[np.nonzero(problem.hit)[0]])
+    assert np.isnan(got[:, 3]).all()  # a screenshot has no alpha
 
 
 def test_only_when_the_fit_models_vtk(problem, monkeypatch):
