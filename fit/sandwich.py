@@ -112,7 +112,7 @@ def peer_images(problem, q, k) -> np.ndarray | None:
     background in its 8-bit framebuffer, which brightens the volume by about 0.1 of an
     8-bit level against the float blend); alpha NaN there: the difference of the
     unknown alpha channel counts 0."""
-    from dvr import TransferFunction
+    from dvr.model import TransferFunction
 
     st, vol = problem.settings, problem.volume
     if st.samples != "vtk" or vol.box != "points" or len(getattr(problem, "volumes", None) or [vol]) > 1:

@@ -113,7 +113,11 @@ def inspect(browser, url: str, *, wait_for: str | None = None, timeout_ms: int =
     page.goto(url, wait_until="load", timeout=timeout_ms)
     if wait_for:
         page.wait_for_selector(wait_for, timeout=timeout_ms, state="attached")
-    page.wait_for_load_state("networkidle", timeout=timeout_ms)
+    try:  # no request for 500 ms; on a saturated machine it may never be quiet that long
+        page.wait_for_load_state("networkidle", timeout=min(timeout_ms, 20000))
+    except Exception:  # playwright's TimeoutError: then every image must have finished
+        page.wait_for_function("() => Array.from(document.images).every(im => im.complete)",
+                               timeout=timeout_ms)
     out["broken_images"] = page.evaluate(_BROKEN_IMAGES)
     out["images"] = page.evaluate("() => document.images.length")
     out["text"] = page.evaluate("() => document.body.innerText")
