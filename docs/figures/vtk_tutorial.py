@@ -16,7 +16,7 @@ and VTK renders the exported preset again. Writes ``docs/img/vtk_tutorial_views.
 (per held-out view: the screenshot, dvr's render of the fit, VTK's re-render of the
 exported preset, the difference), ``docs/img/vtk_tutorial_tf.png`` (the report's TF plot,
 copied from the run) and ``docs/generated/vtk_tutorial.md`` + ``vtk_tutorial.json`` (the
-numbers the tutorial quotes, checked by ``tests/docs``).
+numbers the tutorial shows: it includes the table, so it quotes no number by hand).
 
     .venv/bin/python docs/figures/vtk_tutorial.py     # about 2 minutes on 2 cores
 """
