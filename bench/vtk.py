@@ -45,6 +45,7 @@ rendering).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
@@ -219,13 +220,13 @@ def main(argv=None) -> int:
         for n in names:
             for pr in presets:
                 rows.append(case(n, pr, a.size, a.sample_distance, Path(tmp), a.progress))
-                print(rows[-1], file=sys.stderr, flush=True)
+                print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
         if a.step_study:
             for factor, samples in ((2.0, "midpoints"), (1.0, "midpoints"), (0.5, "midpoints"),
                                     (1.0, "vtk")):
                 study.append(case(names[0], presets[0], a.study_size, a.sample_distance, Path(tmp),
                                   a.progress, factor, samples))
-                print(study[-1], file=sys.stderr, flush=True)
+                print(json.dumps(study[-1]), file=sys.stderr, flush=True)
     out = {"benchmark": "vtk", "size": a.size, "study_size": a.study_size, "max_steps": MAX_STEPS, "views": 8, "heldout_views": 4,
            "sample_distance_voxels": a.sample_distance, "background": list(BACKGROUND),
            "rows": rows, "step_study": study,

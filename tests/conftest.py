@@ -57,3 +57,17 @@ if LOG:
                                     "stderr_last": _tmp(lines[-1]) if lines else ""}) + "\n")
 
     dvr.cli.main = _logged_main
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``long`` (a second shipped CT where one already runs, extra scenes of a
+    study the benchmark covers) run only with ``DVR_LONG=1``: CI's budget is 12 minutes on
+    2 cores, set-up included."""
+    if os.environ.get("DVR_LONG") == "1":
+        return
+    import pytest
+
+    skip = pytest.mark.skip(reason="long check: DVR_LONG=1 runs it")
+    for item in items:
+        if "long" in item.keywords:
+            item.add_marker(skip)

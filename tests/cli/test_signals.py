@@ -16,6 +16,7 @@ fixed, so a failure can be rerun.
 from __future__ import annotations
 
 import json
+import os
 import random
 import signal
 import subprocess
@@ -28,7 +29,7 @@ import tomli_w
 
 from dvr.io import load_transfer
 
-RUNS = 8
+RUNS = 8 if os.environ.get("DVR_LONG") == "1" else 4  # CI's budget: 4 (DVR_LONG=1: 8)
 SOLVERS = ("bfgs", "lm", "adam", "bfgs", "lm", "bfgs", "adam", "lm")
 
 SCENE = {

@@ -54,7 +54,8 @@ def _coverage(z):
 RESULTS: dict = {}
 
 
-@pytest.mark.parametrize("name", ["nucleon", "fuel", "hydrogen_orbital", "ct_head"])
+@pytest.mark.parametrize("name", ["nucleon", pytest.param("fuel", marks=pytest.mark.long),
+                                  pytest.param("hydrogen_orbital", marks=pytest.mark.long), "ct_head"])
 def test_foreign_noisy_targets_meet_the_bars(name):
     p = _foreign(name)
     res = fit(p, "lm", progress=False)

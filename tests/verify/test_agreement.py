@@ -88,10 +88,10 @@ def _scene_cases():
         yield name, sc, pin + [ortho]
 
 
-SCENES = list(_scene_cases())
+SCENES = [pytest.param(*s, marks=pytest.mark.long) if s[0] == "ct_chest" else s for s in _scene_cases()]
 
 
-@pytest.mark.parametrize("name,scene,cams", SCENES, ids=[s[0] for s in SCENES])
+@pytest.mark.parametrize("name,scene,cams", SCENES, ids=["analytic", "ct_head", "ct_chest"])
 def test_shipped_scenes_pinhole_and_orthographic(name, scene, cams):
     _run(scene.volume, scene.transfer, cams, step=scene.settings.step, background=(0.05, 0.1, 0.2))
 
