@@ -250,7 +250,7 @@ def render_vtk(volume: Volume, tf: TransferFunction, cameras, *, sample_distance
     """Render ``cameras`` with VTK: a list of float32 ``(H, W, 4)`` RGBA images, row 0 at
     the top, one per camera (one offscreen render window serves them all).
     ``screenshot=True``: VTK composites over the opaque ``background`` itself, in its 8-bit
-    framebuffer, as a ParaView screenshot is made (:func:`screenshot_vtk`): RGB is that
+    framebuffer, as a ParaView screenshot is made ([`screenshot_vtk`][dvr.verify.vtk.screenshot_vtk]): RGB is that
     framebuffer (background within [0, 1]), alpha is NaN (a screenshot has none).
 
     VTK sees [`vtk_image_data`][dvr.verify.vtk.vtk_image_data] (the s grid; its box is the outer voxel centres, the
@@ -309,9 +309,9 @@ def screenshot_vtk(volume: Volume, tf: TransferFunction, cameras, out_dir, *,
                    samples: int = TF_SAMPLES) -> list:
     """Save what a ParaView user's *File ▸ Save Screenshot* saves: VTK renders each camera
     on an opaque ``background`` (RGB in [0, 1]; default ParaView's blue-grey) into its
-    8-bit framebuffer (:func:`render_vtk` with ``screenshot=True``), written as it is (no
+    8-bit framebuffer ([`render_vtk`][dvr.verify.vtk.render_vtk] with ``screenshot=True``), written as it is (no
     gamma) as an 8-bit RGB PNG ``out_dir/view_NNN.png``. Same volume, TF and sampling as
-    :func:`render_vtk`. Returns the paths written (the folder is created; existing files
+    [`render_vtk`][dvr.verify.vtk.render_vtk]. Returns the paths written (the folder is created; existing files
     are replaced, each written under a temporary name and renamed)."""
     from pathlib import Path
 
