@@ -15,7 +15,8 @@ from pathlib import Path
 
 from ..errors import bad
 
-__all__ = ["atomic_path", "atomic_write_bytes", "as_path", "existing_file", "fsync_dir"]
+__all__ = ["atomic_path", "atomic_write_bytes", "as_path", "existing_file", "fsync_dir",
+           "read_text_file"]
 
 
 # ---------------------------------------------------------------------------------------
@@ -34,6 +35,19 @@ def existing_file(func: str, path) -> Path:
     if not p.is_file():
         raise bad(func, "path", str(path), "an existing file", FileNotFoundError)
     return p
+
+
+def read_text_file(func: str, path, what: str) -> tuple[Path, str]:
+    """``(path, its text)`` of an existing UTF-8 text file; else a one-line error naming
+    ``func``'s parameter ``path``: ``FileNotFoundError`` ("an existing ``what``") or
+    ``ValueError`` (not UTF-8 text)."""
+    p = Path(path)
+    if not p.is_file():
+        raise bad(func, "path", str(path), f"an existing {what}", FileNotFoundError)
+    try:
+        return p, p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise bad(func, "path", str(path), f"a UTF-8 text file ({e})") from None
 
 
 def fsync_dir(directory: Path) -> None:

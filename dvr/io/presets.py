@@ -73,7 +73,7 @@ import numpy as np
 
 from ..errors import bad
 from ..model import TransferFunction, check_knots
-from .files import atomic_write_bytes
+from .files import atomic_write_bytes, read_text_file
 
 __all__ = ["from_paraview", "to_paraview", "write_paraview", "export_colors", "Loss",
            "ExportColors", "ALPHA_FLOOR", "COLOUR_SIGMA_MAX", "known_colours", "read_csv", "write_csv", "opacity_to_kappa",
@@ -597,13 +597,7 @@ def read_csv(path, *, knots: int = 64, value_range=None, unit_distance: float = 
     colour rows by interpolating the colour and κ (or α, as ParaView does) linearly to the
     knots and then setting ``q = emission_scale·c·κ`` there."""
     f = "read_csv"
-    p = Path(path)
-    if not p.is_file():
-        raise bad(f, "path", str(path), "an existing CSV file", FileNotFoundError)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise bad(f, "path", str(path), f"a UTF-8 text file ({e})") from None
+    _, text = read_text_file(f, path, "CSV file")
     rows = [r for r in csv.reader(io.StringIO(text)) if r and any(c.strip() for c in r)]
     if len(rows) < 3:
         raise bad(f, "path", str(path), "a header row and at least 2 control points")

@@ -43,7 +43,7 @@ import numpy as np
 
 from ..errors import bad
 from ..model import TransferFunction
-from .files import atomic_write_bytes
+from .files import atomic_write_bytes, read_text_file
 from .presets import ALPHA_FLOOR, bake_points, export_colors
 
 __all__ = ["SlicerProperty", "SLICER_UNIT_DISTANCE", "SLICER_PRESETS", "read_vp", "parse_vp",
@@ -158,15 +158,8 @@ def parse_vp(text: str, *, name: str = "", func: str = "parse_vp") -> SlicerProp
 
 def read_vp(path) -> SlicerProperty:
     """Read a Slicer ``.vp`` file (module docstring); its name is the file's stem."""
-    f = "read_vp"
-    p = Path(path)
-    if not p.is_file():
-        raise bad(f, "path", str(path), "an existing .vp file", FileNotFoundError)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise bad(f, "path", str(path), f"a text file ({e})") from None
-    return parse_vp(text, name=p.stem, func=f)
+    p, text = read_text_file("read_vp", path, ".vp file")
+    return parse_vp(text, name=p.stem, func="read_vp")
 
 
 def _xml_presets(func: str, path: Path) -> list:
