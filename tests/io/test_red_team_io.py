@@ -9,23 +9,16 @@ import numpy as np
 import pytest
 
 from dvr import io
-
-
-def _raises(match, f, exc=ValueError):
-    with pytest.raises(exc) as e:
-        f()
-    msg = str(e.value)
-    assert "\n" not in msg and match in msg, msg
-    return msg
+from refusals import refused  # tests/refusals.py
 
 
 def test_booleans_in_a_transfer_file_are_not_numbers(tmp_path):
     p = tmp_path / "tf.toml"
     p.write_text("[transfer]\nabsorption = [true, false]\nemission = [[0, 0, 0], [1, 1, 1]]\n")
-    m = _raises("parameter 'absorption'", lambda: io.load_transfer(p))
+    m = refused("parameter 'absorption'", lambda: io.load_transfer(p))
     assert "true/false" in m
     p.write_text("[transfer]\nabsorption = [0.0, 1.0]\nemission = [[0, 0, 0], [1, true, 1]]\n")
-    _raises("parameter 'emission'", lambda: io.load_transfer(p))
+    refused("parameter 'emission'", lambda: io.load_transfer(p))
     p.write_text("[transfer]\nabsorption = [0.0, 1.0]\nemission = [[0, 0, 0], [1, 1, 1]]\n")
     tf = io.load_transfer(p)
     np.testing.assert_array_equal(tf.absorption, [0.0, 1.0])
@@ -44,7 +37,7 @@ PRESET = {"Name": "x", "ColorSpace": "RGB", "RGBPoints": [0, 0, 0, 0, 1, 1, 1, 1
     ({"RGBPoints": [0, 0, 0, 0, 1, 1, True, 1]}, "RGBPoints", "a flat list of numbers"),
 ])
 def test_paraview_points_are_checked_naming_the_key(tmp_path, change, key, words):
-    m = _raises(f"from_paraview(): parameter '{key}'", lambda: io.from_paraview(dict(PRESET, **change)))
+    m = refused(f"from_paraview(): parameter '{key}'", lambda: io.from_paraview(dict(PRESET, **change)))
     assert words in m
     assert io.from_paraview(PRESET).knots == 256  # the unchanged preset reads
 
@@ -53,7 +46,7 @@ def test_paraview_points_are_checked_naming_the_key(tmp_path, change, key, words
 def test_a_negative_csv_column_names_the_column(tmp_path, row, col):
     p = tmp_path / "tf.csv"
     p.write_text(f"s,r,g,b,kappa\n0,0,0,0,0\n{row}\n1,1,1,1,1\n")
-    m = _raises(f"read_csv(): parameter '{col}'", lambda: io.read_csv(p))
+    m = refused(f"read_csv(): parameter '{col}'", lambda: io.read_csv(p))
     assert "row 3" in m and "emission" not in m
 
 
@@ -66,6 +59,6 @@ def test_a_nrrd_with_bytes_after_its_data_is_refused(tmp_path):
         nrrd.write(str(good), a, {"encoding": enc}, index_order="C")
         tail.write_bytes(good.read_bytes() + b"\0" * 1000)
         np.testing.assert_array_equal(io.read_nrrd(good)[0], a)
-        m = _raises("read_nrrd(): parameter 'path'", lambda: io.read_nrrd(tail))
+        m = refused("read_nrrd(): parameter 'path'", lambda: io.read_nrrd(tail))
         assert "1,000 bytes after" in m or "Size of the data" in m
-    assert "1,000 bytes after" in _raises("parameter 'path'", lambda: io.read_nrrd(tmp_path / "gzip_tail.nrrd"))
+    assert "1,000 bytes after" in refused("parameter 'path'", lambda: io.read_nrrd(tmp_path / "gzip_tail.nrrd"))
