@@ -204,9 +204,6 @@ def main(argv=None) -> int:
     ap.add_argument("--study-size", type=int, default=128, help="image size of the step study")
     ap.add_argument("--progress", action="store_true", help="progress bars")
     ap.add_argument("--out", type=Path, help="also write the JSON here")
-    ap.add_argument("--rows-from", type=Path, metavar="LOG",
-                    help="measure nothing: assemble the JSON from the per-row lines (stderr) of "
-                         "an earlier run that was stopped before its end")
     a = ap.parse_args(argv)
     names = [n for n in a.scenes.split(",") if n]
     presets = [n for n in a.presets.split(",") if n]
@@ -219,18 +216,7 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     rows, study = [], []
-    if a.rows_from is not None:
-        import ast
-
-        for line in a.rows_from.read_text(encoding="utf-8").splitlines():
-            if line.startswith(("{'scene'", '{"scene"')):
-                r = json.loads(line) if line.startswith("{\"") else ast.literal_eval(line)
-                (study if r["step_voxels"] != r["sample_distance_voxels"] or r["samples"] != "vtk"
-                 or len(rows) == len(names) * len(presets) else rows).append(r)
-        load0 = None  # not known: the rows were measured by the earlier run
     with tempfile.TemporaryDirectory(prefix="dvr-bench-vtk-") as tmp:
-        if a.rows_from is not None:
-            names, presets, a.step_study = [], [], False
         for n in names:
             for pr in presets:
                 rows.append(case(n, pr, a.size, a.sample_distance, Path(tmp), a.progress))
@@ -247,9 +233,7 @@ def main(argv=None) -> int:
            "bars": {"tf_error": 0.03, "heldout_psnr": 40.0, "within_1sigma": [0.55, 0.85],
                     "within_2sigma": [0.85, 0.99]},
            "meets_bars": [f"{r['scene']}/{r['preset']}" for r in rows if meets(r)],
-           "rows_from": None if a.rows_from is None else str(a.rows_from),
-           "load_avg_1min_start": load0,
-           "load_avg_1min_end": None if a.rows_from is not None else os.getloadavg()[0],
+           "load_avg_1min_start": load0, "load_avg_1min_end": os.getloadavg()[0],
            "seconds": time.perf_counter() - t0, "cpu_count": os.cpu_count(),
            "machine": platform.machine()}
     emit_json(out, a.out, "vtk.py", argv)

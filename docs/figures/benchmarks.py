@@ -64,8 +64,8 @@ def _load(d: dict) -> str:
     b = m.get("load_average_at_end") or ([d["load_avg_1min_end"]] if "load_avg_1min_end" in d else
                                          d.get("load_avg_end"))
     cpus = m.get("cpus") or d.get("cpu_count") or "?"
-    la = "—" if a is None or a[0] is None else f"{a[0]:.2g}"
-    lb = "" if b is None or b[0] is None else f" → {b[0]:.2g}"
+    la = "—" if a is None else f"{a[0]:.2g}"
+    lb = "" if b is None else f" → {b[0]:.2g}"
     return f"{cpus} cores, load average {la}{lb}"
 
 
